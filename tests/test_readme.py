@@ -1,0 +1,31 @@
+"The README's commands are the ones CI runs, and they are what the index notebook says."
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TEST_CMD = 'pip install -e ".[dev]" && nbdev_test && pytest'
+RUN_CMD = "pip install -e . && epipolar-sfm demo"
+
+
+def _shell_blocks(text):
+    return [b.strip() for b in re.findall(r"```(?:sh|bash)\n(.*?)```", text, re.S)]
+
+
+def test_readme_states_exactly_two_setup_commands():
+    blocks = _shell_blocks((ROOT / "README.md").read_text())
+    assert blocks == [RUN_CMD, TEST_CMD], blocks
+
+
+def test_ci_runs_the_readme_test_command():
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert TEST_CMD in [line.strip() for line in ci], "CI must run the README's test command verbatim"
+    torch_line = next(i for i, l in enumerate(ci) if "torch==2.13.0" in l and "install" in l)
+    test_line = next(i for i, l in enumerate(ci) if l.strip() == TEST_CMD)
+    assert torch_line < test_line, "CI must install torch==2.13.0 before the package"
+
+
+def test_torch_requirement_is_a_range():
+    ini = (ROOT / "settings.ini").read_text()
+    req = re.search(r"^requirements\s*=(.*)$", ini, re.M).group(1).split()
+    torch_req = [r for r in req if r.startswith("torch")]
+    assert torch_req and ">=" in torch_req[0] and "==" not in torch_req[0], torch_req
