@@ -16,15 +16,13 @@ cfg = config["DEFAULT"]
 for key in "version description keywords author author_email".split():
     assert key in cfg, f"settings.ini is missing the field {key!r}"
 
-licenses = {
-    "apache2": ("Apache Software License 2.0", "OSI Approved :: Apache Software License"),
-    "mit": ("MIT License", "OSI Approved :: MIT License"),
-}
+# SPDX licence expressions (licence classifiers are deprecated in current setuptools)
+licenses = {"apache2": "Apache-2.0", "mit": "MIT", "bsd3": "BSD-3-Clause", "gpl3": "GPL-3.0-only"}
 statuses = ["1 - Planning", "2 - Pre-Alpha", "3 - Alpha", "4 - Beta", "5 - Production/Stable",
             "6 - Mature", "7 - Inactive"]
 py_versions = "3.10 3.11 3.12 3.13".split()
 
-lic = licenses.get(cfg["license"].lower(), (cfg["license"], None))
+lic = licenses.get(cfg["license"].lower(), cfg["license"])
 min_python = cfg["min_python"]
 requirements = cfg.get("requirements", "").split()
 dev_requirements = cfg.get("dev_requirements", "").split()
@@ -33,15 +31,14 @@ scripts = [s.strip() for s in cfg.get("console_scripts", "").split("\n") if s.st
 setuptools.setup(
     name=cfg["lib_name"].replace("_", "-"),
     version=cfg["version"],
-    license=lic[0],
+    license=lic,
     classifiers=[
         "Development Status :: " + statuses[int(cfg["status"]) - 1],
         "Intended Audience :: " + cfg["audience"].title(),
         "Natural Language :: " + cfg["language"].title(),
         "Topic :: Scientific/Engineering :: Image Recognition",
     ]
-    + [f"Programming Language :: Python :: {v}" for v in py_versions[py_versions.index(min_python):]]
-    + ([f"License :: {lic[1]}"] if lic[1] else []),
+    + [f"Programming Language :: Python :: {v}" for v in py_versions[py_versions.index(min_python):]],
     url=cfg["git_url"],
     packages=setuptools.find_packages(include=[cfg["lib_name"], cfg["lib_name"] + ".*"]),
     include_package_data=True,
