@@ -13,7 +13,7 @@ import time
 import torch
 
 # %% auto #0
-__all__ = ['COMMANDS', 'DEMO_STAGES', 'main', 'geometry_selfcheck', 'cli_demo']
+__all__ = ['COMMANDS', 'DEMO_STAGES', 'main', 'geometry_selfcheck', 'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -120,17 +120,97 @@ def geometry_selfcheck(H: int = 128, W: int = 416, verbose: bool = True) -> dict
     return out
 
 # %% ../nbs/10_cli.ipynb #d4073df7
-DEMO_STAGES = ["synth", "fivepoint", "prepare", "train", "eval-depth", "eval-pose", "tables"]
+def _rot_deg(R1, R2):
+    import numpy as np
+    c = (np.trace(R1.T @ R2) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+def _dir_deg(t1, t2):
+    import numpy as np
+    c = float(t1 @ t2 / (np.linalg.norm(t1) * np.linalg.norm(t2)))
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+def run_demo(out="runs/demo", n_frames: int = 24, size=(128, 416), steps: int = 30, batch_size: int = 4,
+             workers=None, seed: int = 0, verbose: bool = True) -> dict:
+    "Synthetic world -> five-point cache -> snippets -> a few training steps of the `final` variant; returns the numbers."
+    import json
+    from pathlib import Path
+    import numpy as np
+    from torch.utils.data import DataLoader
+    from epipolar_sfm.core import atomic_write_text, get_device
+    from epipolar_sfm.synthetic import make_synthetic_dataset
+    from epipolar_sfm.data import KittiOdometry, SnippetDataset, build_cache, collate_snippets
+    from epipolar_sfm.nets import depth_passes, variant
+    from epipolar_sfm.losses import total_loss
+    say = print if verbose else (lambda *a, **k: None)
+    out = Path(out)
+    t0 = time.time()
+    res = {"size": list(size), "frames": n_frames, "steps": steps}
+    say(f"1. rendering {n_frames} frames of the synthetic street at {size[1]}x{size[0]} into {out / 'synth'}")
+    make_synthetic_dataset(out / "synth", n_sequences=1, n_frames=n_frames, size=tuple(size), seed=seed, progress=verbose)
+    seq = KittiOdometry(out / "synth").sequences[0]
+    say("2. five-point essential matrices from SIFT matches (OpenCV), every (target, source) pair")
+    cache = build_cache(seq, size=tuple(size), workers=workers, progress=verbose)
+    rot, tdir = [], []
+    for (t, s_), r in cache.items():
+        if not r.ok: continue
+        T = np.linalg.inv(seq.poses[s_]) @ seq.poses[t]
+        rot.append(_rot_deg(T[:3, :3], r.R)); tdir.append(_dir_deg(T[:3, 3], r.t))
+    res.update(pairs=len(cache), pairs_ok=int(cache.ok.sum()), rot_err_deg=float(np.median(rot)) if rot else None,
+               tdir_err_deg=float(np.median(tdir)) if tdir else None)
+    say(f"   {cache.summary()}")
+    if rot: say(f"   against the true poses: median rotation error {res['rot_err_deg']:.3f} deg, "
+                f"translation direction {res['tdir_err_deg']:.2f} deg")
+    say(f"3. snippets with augmentation (scale, crop, flip; K and E updated together)")
+    torch.manual_seed(seed)
+    ds = SnippetDataset([seq], size=tuple(size), augment=True)
+    dl = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate_snippets, drop_last=True)
+    dev = get_device()
+    v = variant("final")
+    depth_net, pose_net = (m.to(dev) for m in v.net.build())
+    opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=2e-4, betas=(0.9, 0.999))
+    amp = dict(device_type=dev.type, dtype=torch.bfloat16, enabled=dev.type in ("cpu", "cuda"))
+    say(f"4. {steps} Adam steps of the 'final' variant on {dev.type} (batch {batch_size}, bf16 autocast)")
+    losses, it, step = [], iter(dl), 0
+    while step < steps:
+        try: b = next(it)
+        except StopIteration: it = iter(dl); continue
+        if b is None: continue
+        b = {k: (x.to(dev) if torch.is_tensor(x) else x) for k, x in b.items()}
+        with torch.autocast(**amp):
+            disps = depth_passes(depth_net, b["tgt"], b["srcs"])
+            poses = pose_net(torch.cat([b["tgt"], *b["srcs"].unbind(1)], 1))
+        loss, terms = total_loss(b["tgt"], b["srcs"], disps, poses.float(), b["K"], b["E"], b["E_ok"], v.loss)
+        opt.zero_grad(set_to_none=True); loss.backward(); opt.step()
+        losses.append(loss.item()); step += 1
+        if verbose and (step == 1 or step % max(1, steps // 5) == 0 or step == steps):
+            say(f"   step {step:3d}  loss {losses[-1]:.4f}  (photometric {float(terms['photo']):.4f}, "
+                f"mean epipolar weight {float(terms['epi_weight']):.4f})")
+    k = max(1, min(5, len(losses) // 4))
+    res.update(loss_first=float(np.mean(losses[:k])), loss_last=float(np.mean(losses[-k:])), seconds=time.time() - t0)
+    say(f"   loss: first {k} steps {res['loss_first']:.4f} -> last {k} steps {res['loss_last']:.4f}")
+    say(f"\ndemo finished in {res['seconds']:.0f} s; numbers in {out / 'demo.json'}")
+    atomic_write_text(out / "demo.json", json.dumps(res, indent=1) + "\n")
+    return res
+
+# %% ../nbs/10_cli.ipynb #3551ccf6
+DEMO_STAGES = ["train", "eval-depth", "eval-pose", "tables"]
 
 def cli_demo(argv: list[str] | None = None) -> int:
-    "Run the end-to-end demo: for now the geometry self-check and the list of stages still to come."
+    "Run the method end to end on the built-in synthetic world (and the geometry self-check first)."
     p = argparse.ArgumentParser(prog="epipolar-sfm demo", description=cli_demo.__doc__)
     p.add_argument("--out", default="runs/demo", help="folder for the demo's data and results")
-    args = p.parse_args(argv)
-    t0 = time.time()
+    p.add_argument("--frames", type=int, default=24, help="synthetic frames to render")
+    p.add_argument("--steps", type=int, default=30, help="training steps")
+    p.add_argument("--size", type=int, nargs=2, default=[128, 416], metavar=("H", "W"))
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--workers", type=int, default=None, help="processes for the five-point cache (default: all cores)")
+    p.add_argument("--quick", action="store_true", help="a tiny run (8 frames at 208x64, 6 steps) to check the install")
+    a = p.parse_args(argv)
+    if a.quick: a.frames, a.steps, a.size, a.batch_size = 8, 6, [64, 208], 2
     res = geometry_selfcheck(verbose=True)
+    print()
+    run_demo(a.out, a.frames, tuple(a.size), a.steps, a.batch_size, a.workers)
     missing = [s for s in DEMO_STAGES if _resolve(s) is None]
-    if missing:
-        print("\nnot built yet (the demo will run them once they exist): " + ", ".join(missing))
-    print(f"\ndemo finished in {time.time() - t0:.1f} s")
+    if missing: print("not built yet (the demo will run them once they exist): " + ", ".join(missing))
     return 0 if res["ok"] else 1

@@ -18,9 +18,13 @@ def test_help_lists_every_command():
 
 
 def test_demo_runs_and_passes(tmp_path):
-    r = run("demo", "--out", str(tmp_path / "demo"))
+    r = run("demo", "--quick", "--out", str(tmp_path / "demo"))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "PASSED" in r.stdout
+    import json
+    res = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert res["pairs_ok"] > 0 and res["steps"] == 6
+    assert (tmp_path / "demo" / "synth" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
 
 
 def test_unknown_command_is_a_clear_error():

@@ -1,0 +1,199 @@
+"""Cross-cutting tests of the five-point cache: kill a build halfway and resume, the CLI, bad input."""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from epipolar_sfm import fivepoint as fp
+from epipolar_sfm.core import fixture
+from epipolar_sfm.fivepoint import (build_essential_cache, cli_fivepoint, load_essential_cache, odometry_intrinsics,
+                                    snippet_pairs)
+
+SEQ = fixture("kitti_odometry", "sequences", "06")
+needs_fixture = pytest.mark.skipif(SEQ is None, reason="shared/fixtures/kitti_odometry is absent")
+ARRAYS = ("pairs", "ok", "E", "R", "t", "inliers", "n_matches")
+
+BUILD = textwrap.dedent("""
+    import sys
+    from pathlib import Path
+    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    if __name__ == "__main__":                 # worker processes import this script: the usual guard
+        seq, out = Path(sys.argv[1]), Path(sys.argv[2])
+        frames = sorted((seq / "image_0").glob("*.png"))
+        build_essential_cache(frames, odometry_intrinsics(seq), snippet_pairs(len(frames), (-1, 1)), out,
+                              workers=1, chunk_size=1, progress=False)
+""")
+
+
+def _build(tmp: Path, out: Path) -> subprocess.Popen:
+    script = tmp / "build.py"
+    script.write_text(BUILD)
+    return subprocess.Popen([sys.executable, str(script), str(SEQ), str(out)], start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+@needs_fixture
+def test_kill_halfway_and_resume(tmp_path, monkeypatch):
+    out = tmp_path / "killed" / "cache.npz"
+    parts = out.with_name(out.name + ".parts")
+    proc = _build(tmp_path, out)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None and len(list(parts.glob("chunk_*.npz"))) < 6:
+            time.sleep(0.02)
+    finally:
+        if proc.poll() is None: os.killpg(proc.pid, signal.SIGKILL)      # the build and its worker
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, "the build finished (or failed) before it could be killed: " + \
+        proc.stderr.read().decode()[-2000:]
+    assert not out.exists()
+    done_before = {p.name: p.stat().st_mtime_ns for p in parts.glob("chunk_*.npz")}
+    n_units = 50                                               # 51 frames, adjacent pairs: 50 unordered pairs
+    assert 6 <= len(done_before) < n_units
+
+    frames = sorted((SEQ / "image_0").glob("*.png"))
+    pairs = snippet_pairs(len(frames), (-1, 1))
+    K = odometry_intrinsics(SEQ)
+    seen = {}
+    orig_read = fp._read_parts
+    def spy(p):                                                # at assembly time, the old chunks are untouched
+        for name, mtime in done_before.items(): seen[name] = (p / name).stat().st_mtime_ns == mtime
+        return orig_read(p)
+    monkeypatch.setattr(fp, "_read_parts", spy)
+    resumed = build_essential_cache(frames, K, pairs, out, workers=1, chunk_size=1, progress=False)
+    monkeypatch.undo()
+    assert all(seen.values()) and len(seen) == len(done_before)
+    assert resumed.stats["units_computed"] == n_units - len(done_before)
+    assert resumed.stats["n_resumed"] == 2 * len(done_before)
+    assert not parts.exists()
+
+    full = build_essential_cache(frames, K, pairs, tmp_path / "full" / "cache.npz", workers=1, chunk_size=1,
+                                 progress=False)
+    assert full.stats["units_computed"] == n_units
+    for k in ARRAYS:
+        np.testing.assert_array_equal(getattr(resumed, k), getattr(full, k), err_msg=k)
+    assert resumed.reason == full.reason and resumed.ok.all()
+
+    again = build_essential_cache(frames, K, pairs, out, workers=1, chunk_size=1, progress=False)
+    assert again.stats["n_computed"] == 0
+
+
+@needs_fixture
+def test_cli(tmp_path, capsys):
+    args = [str(SEQ.parent.parent), "--camera", "image_0", "--offsets", "1", "--out-dir", str(tmp_path),
+            "--workers", "2", "--quiet"]
+    assert cli_fivepoint(args) == 0
+    line = capsys.readouterr().out
+    assert "50/50 pairs ok" in line and "50 computed" in line
+    c = load_essential_cache(tmp_path / "06" / "essential_image_0_416x128.npz")
+    assert len(c) == 50 and (0, 1) in c and (1, 0) not in c
+    assert c.frame_path(0).samefile(SEQ / "image_0" / "000000.png")
+    assert cli_fivepoint(args) == 0                            # second run: read back, nothing computed
+    assert "0 computed" in capsys.readouterr().out
+    assert cli_fivepoint(args[:-3] + ["--threshold", "2", "--quiet"]) == 2      # other settings, no --overwrite
+    assert "exists and was built with other settings" in capsys.readouterr().err
+    # one sequence folder works as DATA too; the console script dispatches to cli_fivepoint
+    exe = shutil.which("epipolar-sfm") or str(Path(sys.executable).parent / "epipolar-sfm")
+    if Path(exe).exists():
+        r = subprocess.run([exe, "fivepoint", str(SEQ), "--camera", "image_0", "--offsets", "1", "--out-dir",
+                            str(tmp_path / "x"), "--workers", "0", "--quiet"], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / "x" / "06" / "essential_image_0_416x128.npz").exists()
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    assert cli_fivepoint([str(tmp_path / "missing")]) == 2
+    assert "no folder" in capsys.readouterr().err
+    assert cli_fivepoint([str(tmp_path)]) == 2
+    assert "no KITTI odometry sequence" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_fivepoint(["--size", "128"])
+
+
+def test_build_bad_input(tmp_path):
+    K = np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]])
+    img = tmp_path / "a.png"
+    import cv2
+    cv2.imwrite(str(img), (np.random.default_rng(0).random((64, 96)) * 255).astype(np.uint8))
+    frames = [img, img]
+    with pytest.raises(ValueError, match="frames: expected a non-empty list"):
+        build_essential_cache([], K, [(0, 1)], tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="K: expected shape"):
+        build_essential_cache(frames, np.eye(2), [(0, 1)], tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="pairs: expected distinct indices"):
+        build_essential_cache(frames, K, [(0, 0)], tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="pairs: expected distinct pairs"):
+        build_essential_cache(frames, K, [(0, 1), (0, 1)], tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="size"):
+        build_essential_cache(frames, K, [(0, 1)], tmp_path / "c.npz", size=(4, 4))
+    with pytest.raises(ValueError, match="none of the first frames can be read"):
+        build_essential_cache([tmp_path / "nope.png"] * 2, K, [(0, 1)], tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="offsets"):
+        snippet_pairs(5, (0, 1))
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a readable .npz"):
+        load_essential_cache(tmp_path / "junk.npz")
+    # identical frames are a bad pair, not an error: the cache records it
+    c = build_essential_cache(frames, K, [(0, 1), (1, 0)], tmp_path / "c.npz", size=None, workers=0, progress=False)
+    assert not c.ok.any() and c[(0, 1)].reason.startswith(("no motion", "too few"))
+    assert sum(c.failures().values()) == 2
+
+
+@needs_fixture
+def test_workers_that_cannot_start_stop_the_run(tmp_path):
+    "A script without the __main__ guard: the workers die at start; the run stops, no pair is recorded as failed."
+    script = tmp_path / "unguarded.py"
+    script.write_text(BUILD.replace('if __name__ == "__main__":', "if True:"))
+    out = tmp_path / "cache.npz"
+    r = subprocess.run([sys.executable, str(script), str(SEQ), str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "guard it with" in r.stderr, r.stderr[-2000:]
+    assert not out.exists()
+    assert not list(out.with_name(out.name + ".parts").glob("chunk_*.npz"))
+
+
+CRASHER = textwrap.dedent("""
+    import os, cv2
+    _imread = cv2.imread
+    def imread(path, *a, **k):                 # a frame that kills the process that decodes it
+        if str(path).endswith("crash.png"): os._exit(3)
+        return _imread(path, *a, **k)
+    cv2.imread = imread
+""")
+
+CRASH_BUILD = textwrap.dedent("""
+    import json, shutil, sys
+    from pathlib import Path
+    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    if __name__ == "__main__":
+        seq, tmp = Path(sys.argv[1]), Path(sys.argv[2])
+        frames = sorted((seq / "image_0").glob("*.png"))[:6]
+        shutil.copy(frames[3], tmp / "crash.png"); frames[3] = tmp / "crash.png"
+        c = build_essential_cache(frames, odometry_intrinsics(seq), snippet_pairs(6, (-1, 1)), tmp / "c.npz",
+                                  workers=2, chunk_size=2, progress=False)
+        print(json.dumps(dict(ok={f"{a},{b}": bool(c[(a, b)].ok) for a, b in c}, reason=dict(zip(map(str, c.pairs.tolist()), c.reason)),
+                              n_crashed=c.stats["n_crashed"])))
+""")
+
+
+@needs_fixture
+def test_a_pair_that_kills_its_worker_is_recorded(tmp_path):
+    "A frame whose decoding kills the worker process: its pairs fail with a reason, every other pair is computed."
+    (tmp_path / "sitecustomize.py").write_text(CRASHER)          # loaded by every process of the run
+    (tmp_path / "build.py").write_text(CRASH_BUILD)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(Path(fp.__file__).parent.parent)]))
+    r = subprocess.run([sys.executable, str(tmp_path / "build.py"), str(SEQ), str(tmp_path)], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    for key, ok in res["ok"].items():
+        assert ok == ("3" not in key.split(",")), (key, ok, res["reason"])
+    assert all(v.startswith("worker crashed") for k, v in res["reason"].items() if "3" in k.strip("[]").split(", "))
+    assert res["n_crashed"] == 2                                # the unordered pairs {2, 3} and {3, 4}
