@@ -16,7 +16,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from .core import atomic_path, check_tensor
+from .core import atomic_path
+from .geometry import resize_intrinsics
 from .kitti import (image_size, load_velodyne, odometry_camera, read_depth_png, read_frame, read_poses,
                                 read_raw_calib, velodyne_depth_map)
 
@@ -188,13 +189,9 @@ def flip_K(K: np.ndarray, W: int) -> np.ndarray:
 def flip_E(E: np.ndarray) -> np.ndarray: "E after a horizontal flip of both images: S E S."; return S3 @ E @ S3
 def flip_T(T: np.ndarray) -> np.ndarray: "A pose (4x4) in mirrored coordinates: S T S."; return S4 @ T @ S4
 
-def _resize_K(K, old_hw, new_hw):
-    (H, W), (H2, W2) = old_hw, new_hw
-    sx, sy = W2 / W, H2 / H
-    K = np.array(K, dtype=np.float64)
-    K[0] *= sx; K[1] *= sy; K[2] = [0, 0, 1]
-    K[0, 2] += 0.5 * (sx - 1); K[1, 2] += 0.5 * (sy - 1)
-    return K
+def _resize_K(K, old_hw, new_hw) -> np.ndarray:
+    "numpy face of `geometry.resize_intrinsics` (exact for cv2.resize: c' = s c + (s - 1)/2)."
+    return resize_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64)), old_hw, new_hw).numpy()
 
 def augment_snippet(frames: list, K: np.ndarray, size: tuple, rng, E=None, T=None, extras=(),
                     scale_range=(1.0, 1.15), flip_prob: float = 0.5, augment: bool = True):
