@@ -120,16 +120,6 @@ def geometry_selfcheck(H: int = 128, W: int = 416, verbose: bool = True) -> dict
     return out
 
 # %% ../nbs/10_cli.ipynb #d4073df7
-def _rot_deg(R1, R2):
-    import numpy as np
-    c = (np.trace(R1.T @ R2) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
-
-def _dir_deg(t1, t2):
-    import numpy as np
-    c = float(t1 @ t2 / (np.linalg.norm(t1) * np.linalg.norm(t2)))
-    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
-
 def run_demo(out="runs/demo", n_frames: int = 24, size=(128, 416), steps: int = 30, batch_size: int = 4,
              workers=None, seed: int = 0, verbose: bool = True) -> dict:
     "Synthetic world -> five-point cache -> snippets -> a few training steps of the `final` variant; returns the numbers."
@@ -140,6 +130,7 @@ def run_demo(out="runs/demo", n_frames: int = 24, size=(128, 416), steps: int = 
     from epipolar_sfm.core import atomic_write_text, get_device
     from epipolar_sfm.synthetic import make_synthetic_dataset
     from epipolar_sfm.data import KittiOdometry, SnippetDataset, build_cache, collate_snippets
+    from epipolar_sfm.geometry import rotation_error, translation_direction_error
     from epipolar_sfm.nets import depth_passes, variant
     from epipolar_sfm.losses import total_loss
     say = print if verbose else (lambda *a, **k: None)
@@ -155,7 +146,7 @@ def run_demo(out="runs/demo", n_frames: int = 24, size=(128, 416), steps: int = 
     for (t, s_), r in cache.items():
         if not r.ok: continue
         T = np.linalg.inv(seq.poses[s_]) @ seq.poses[t]
-        rot.append(_rot_deg(T[:3, :3], r.R)); tdir.append(_dir_deg(T[:3, 3], r.t))
+        rot.append(np.degrees(rotation_error(T[:3, :3], r.R))); tdir.append(np.degrees(translation_direction_error(T[:3, 3], r.t)))
     res.update(pairs=len(cache), pairs_ok=int(cache.ok.sum()), rot_err_deg=float(np.median(rot)) if rot else None,
                tdir_err_deg=float(np.median(tdir)) if tdir else None)
     say(f"   {cache.summary()}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -15,8 +16,8 @@ from .core import check_tensor
 
 # %% auto #0
 __all__ = ['pixel_grid', 'backproject', 'project', 'euler2mat', 'mat2euler', 'pose_vec2mat', 'mat2pose_vec', 'invert_pose',
-           'compose_poses', 'scale_intrinsics', 'resize_intrinsics', 'crop_intrinsics', 'pyramid_intrinsics',
-           'warp_coords', 'sample', 'inverse_warp']
+           'compose_poses', 'rotation_error', 'translation_direction_error', 'scale_intrinsics', 'resize_intrinsics',
+           'crop_intrinsics', 'pyramid_intrinsics', 'warp_coords', 'sample', 'inverse_warp']
 
 # %% ../nbs/00_geometry.ipynb #f40060a0
 @functools.lru_cache(maxsize=64)
@@ -111,6 +112,20 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
 def compose_poses(T_ab: torch.Tensor, T_bc: torch.Tensor) -> torch.Tensor:
     "T_ac = T_ab @ T_bc: first map by T_bc (c -> b), then by T_ab (b -> a)."
     return _check_pose(T_ab, "T_ab") @ _check_pose(T_bc, "T_bc")
+
+# %% ../nbs/00_geometry.ipynb #963d66a4
+def rotation_error(R_a, R_b):
+    "Angle (radians) of the rotation between rotation matrices `(..., 3, 3)` (numpy)."
+    R_a, R_b = np.asarray(R_a, dtype=np.float64), np.asarray(R_b, dtype=np.float64)
+    c = (np.trace(np.swapaxes(R_a, -1, -2) @ R_b, axis1=-2, axis2=-1) - 1) / 2
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+def translation_direction_error(t_a, t_b):
+    "Angle (radians) between translation directions `(..., 3)` (numpy); NaN where either is zero."
+    t_a, t_b = np.asarray(t_a, dtype=np.float64), np.asarray(t_b, dtype=np.float64)
+    n = np.linalg.norm(t_a, axis=-1) * np.linalg.norm(t_b, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.arccos(np.clip((t_a * t_b).sum(-1) / n, -1.0, 1.0))
 
 # %% ../nbs/00_geometry.ipynb #69f13473
 def scale_intrinsics(K: torch.Tensor, sx: float, sy: float, half_pixel: bool = True) -> torch.Tensor:
