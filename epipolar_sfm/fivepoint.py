@@ -403,7 +403,10 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
         next_id += 1
         return job
 
-    queue = [make_job(todo[i:i + chunk_size]) for i in range(0, len(todo), chunk_size)]
+    # chunks small enough that every worker gets several (load balance on short runs), at most `chunk_size`
+    n_pool = _default_workers() if workers is None else max(int(workers), 1)
+    step = max(1, min(chunk_size, -(-len(todo) // (4 * n_pool))))
+    queue = [make_job(todo[i:i + step]) for i in range(0, len(todo), step)]
     per_unit = len(pairs) / max(len(units), 1)
     bar = None
     if progress:
