@@ -18,7 +18,7 @@ from torch.utils.data import Dataset, default_collate
 
 from .core import atomic_path
 from .geometry import resize_intrinsics
-from .kitti import (image_size, load_velodyne, odometry_camera, read_depth_png, read_frame, read_poses,
+from .kitti import (image_size, load_velodyne, odometry_camera, read_depth_png, read_frame, read_frames, read_poses,
                                 read_raw_calib, velodyne_depth_map)
 
 # %% auto #0
@@ -189,10 +189,6 @@ def flip_K(K: np.ndarray, W: int) -> np.ndarray:
 def flip_E(E: np.ndarray) -> np.ndarray: "E after a horizontal flip of both images: S E S."; return S3 @ E @ S3
 def flip_T(T: np.ndarray) -> np.ndarray: "A pose (4x4) in mirrored coordinates: S T S."; return S4 @ T @ S4
 
-def _resize_K(K, old_hw, new_hw) -> np.ndarray:
-    "numpy face of `geometry.resize_intrinsics` (exact for cv2.resize: c' = s c + (s - 1)/2)."
-    return resize_intrinsics(torch.as_tensor(np.asarray(K, dtype=np.float64)), old_hw, new_hw).numpy()
-
 def augment_snippet(frames: list, K: np.ndarray, size: tuple, rng, E=None, T=None, extras=(),
                     scale_range=(1.0, 1.15), flip_prob: float = 0.5, augment: bool = True):
     """Resize (INTER_AREA) every frame of a snippet to `size` = (H, W), then, if `augment`, scale by s ~ U(scale_range),
@@ -202,7 +198,7 @@ def augment_snippet(frames: list, K: np.ndarray, size: tuple, rng, E=None, T=Non
     h0, w0 = frames[0].shape[:2]
     s = rng.uniform(*scale_range) if augment else 1.0
     Hs, Ws = max(H, int(round(H * s))), max(W, int(round(W * s)))
-    K = _resize_K(K, (h0, w0), (Hs, Ws))
+    K = resize_intrinsics(np.asarray(K, dtype=np.float64), (h0, w0), (Hs, Ws))
     out = [cv2.resize(f, (Ws, Hs), interpolation=cv2.INTER_AREA) if f.shape[:2] != (Hs, Ws) else f for f in frames]
     ex = [cv2.resize(e, (Ws, Hs), interpolation=cv2.INTER_NEAREST) if e.shape[:2] != (Hs, Ws) else e for e in extras]
     x0 = int(rng.integers(0, Ws - W + 1)) if augment else 0
@@ -289,7 +285,7 @@ class SnippetDataset(Dataset):
         seq = self.sequences[i]
         idx = [t] + [t + o for o in self.offsets]
         try:
-            imgs = [read_frame(seq.frames[j]) for j in idx]
+            imgs = read_frames([seq.frames[j] for j in idx])     # an SfMLearner strip is decoded once
             extras = []
             if seq.depth is not None: extras.append(read_depth_png(seq.depth[t]))
             if seq.moving is not None:
@@ -375,7 +371,7 @@ def write_resized(seq: Sequence, out_dir, size=(128, 416), progress: bool = True
     H, W = size
     d = Path(out_dir) / "sequences" / seq.name.replace("/", "_")
     (d / "image_2").mkdir(parents=True, exist_ok=True)
-    K = _resize_K(seq.K, seq.size, size)
+    K = resize_intrinsics(seq.K, seq.size, size)
     P = np.c_[K, np.zeros(3)]
     write_calib_file(d / "calib.txt", {"P0": P, "P1": P, "P2": P, "P3": P})
     if seq.poses is not None: write_poses(Path(out_dir) / "poses" / f"{d.name}.txt", seq.poses)

@@ -74,7 +74,7 @@ def _resize(gray: np.ndarray, size) -> np.ndarray:
 
 def _scaled_K(K: np.ndarray, old_hw, new_hw) -> np.ndarray:
     if new_hw is None or tuple(old_hw) == tuple(new_hw): return K
-    return resize_intrinsics(torch.from_numpy(K), tuple(old_hw), tuple(new_hw)).numpy()
+    return resize_intrinsics(K, tuple(old_hw), tuple(new_hw))
 
 def _check_size(size, name="size"):
     if size is None: return None

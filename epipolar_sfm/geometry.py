@@ -128,30 +128,34 @@ def translation_direction_error(t_a, t_b):
         return np.arccos(np.clip((t_a * t_b).sum(-1) / n, -1.0, 1.0))
 
 # %% ../nbs/00_geometry.ipynb #69f13473
-def scale_intrinsics(K: torch.Tensor, sx: float, sy: float, half_pixel: bool = True) -> torch.Tensor:
-    "K `(..., 3, 3)` of an image resized by (sx, sy); `half_pixel=False` gives SfMLearner's cx*sx."
-    if not isinstance(K, torch.Tensor) or K.shape[-2:] != (3, 3):
+def _as_K(K):
+    "(torch copy of K, back-conversion): the intrinsics functions accept torch tensors or numpy arrays."
+    is_np = isinstance(K, np.ndarray)
+    if not (isinstance(K, torch.Tensor) or is_np) or K.shape[-2:] != (3, 3):
         raise ValueError(f"K: expected shape (..., 3, 3), got {getattr(K, 'shape', type(K).__name__)}")
+    Kt = torch.from_numpy(np.array(K, dtype=np.float64)) if is_np else K.clone()
+    return Kt, (lambda x: x.numpy()) if is_np else (lambda x: x)
+
+def scale_intrinsics(K, sx: float, sy: float, half_pixel: bool = True):
+    "K `(..., 3, 3)` (torch or numpy) of an image resized by (sx, sy); `half_pixel=False` gives SfMLearner's cx*sx."
+    K, back = _as_K(K)
     if not (sx > 0 and sy > 0): raise ValueError(f"sx, sy: expected positive scale factors, got {sx}, {sy}")
-    K = K.clone()
     off_x, off_y = (0.5 * (sx - 1), 0.5 * (sy - 1)) if half_pixel else (0.0, 0.0)
     K[..., 0, :] *= sx; K[..., 1, :] *= sy
     K[..., 2, :] = torch.tensor([0, 0, 1], dtype=K.dtype, device=K.device)
     K[..., 0, 2] += off_x; K[..., 1, 2] += off_y
-    return K
+    return back(K)
 
-def resize_intrinsics(K: torch.Tensor, old_hw: tuple, new_hw: tuple, half_pixel: bool = True) -> torch.Tensor:
-    "K for an image resized from `old_hw` = (H, W) to `new_hw` = (H', W')."
+def resize_intrinsics(K, old_hw: tuple, new_hw: tuple, half_pixel: bool = True):
+    "K (torch or numpy) for an image resized from `old_hw` = (H, W) to `new_hw` = (H', W')."
     (H, W), (H2, W2) = old_hw, new_hw
     return scale_intrinsics(K, W2 / W, H2 / H, half_pixel)
 
-def crop_intrinsics(K: torch.Tensor, x0: float, y0: float) -> torch.Tensor:
-    "K `(..., 3, 3)` of a crop whose top-left kept pixel is (x0, y0) of the original."
-    if not isinstance(K, torch.Tensor) or K.shape[-2:] != (3, 3):
-        raise ValueError(f"K: expected shape (..., 3, 3), got {getattr(K, 'shape', type(K).__name__)}")
-    K = K.clone()
+def crop_intrinsics(K, x0: float, y0: float):
+    "K `(..., 3, 3)` (torch or numpy) of a crop whose top-left kept pixel is (x0, y0) of the original."
+    K, back = _as_K(K)
     K[..., 0, 2] -= x0; K[..., 1, 2] -= y0
-    return K
+    return back(K)
 
 def pyramid_intrinsics(K: torch.Tensor, n_scales: int = 4, half_pixel: bool = True) -> list:
     "[K at scale 1, 1/2, 1/4, ...] for an image pyramid of `n_scales` levels."

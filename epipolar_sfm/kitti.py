@@ -16,7 +16,7 @@ from .core import atomic_path, atomic_write_text
 # %% auto #0
 __all__ = ['ODOMETRY_CAMERAS', 'read_calib_file', 'write_calib_file', 'read_odometry_calib', 'odometry_camera', 'read_raw_calib',
            'velo_to_image_matrix', 'read_poses', 'write_poses', 'relative_pose', 'load_velodyne', 'velodyne_depth_map',
-           'write_depth_png', 'read_depth_png', 'read_image', 'read_frame', 'image_size']
+           'write_depth_png', 'read_depth_png', 'read_image', 'read_frames', 'read_frame', 'image_size']
 
 # %% ../nbs/00_kitti.ipynb #678003de
 def read_calib_file(path) -> dict:
@@ -181,15 +181,24 @@ def read_image(path) -> np.ndarray:
 # %% ../nbs/00_kitti.ipynb #da0cdf9c
 _slot = re.compile(r"^(.*)::(\d+)/(\d+)$")
 
+def read_frames(refs) -> list:
+    "`read_frame` of several references, decoding each image file once (an SfMLearner strip holds all of a snippet)."
+    decoded, out = {}, []
+    for ref in refs:
+        m = _slot.match(str(ref))
+        if m is None: out.append(read_image(ref)); continue
+        path, k, n = m.group(1), int(m.group(2)), int(m.group(3))
+        if path not in decoded: decoded[path] = read_image(path)
+        img = decoded[path]
+        if img.shape[1] % n or not 0 <= k < n:
+            raise ValueError(f"{path}: width {img.shape[1]} is not {n} frames side by side (slot {k})")
+        w = img.shape[1] // n
+        out.append(np.ascontiguousarray(img[:, k * w:(k + 1) * w]))
+    return out
+
 def read_frame(ref) -> np.ndarray:
     "uint8 RGB (H, W, 3) of a frame reference: an image path, or `path::k/n` (slot k of a horizontal strip of n)."
-    m = _slot.match(str(ref))
-    if m is None: return read_image(ref)
-    img, k, n = read_image(m.group(1)), int(m.group(2)), int(m.group(3))
-    if img.shape[1] % n or not 0 <= k < n:
-        raise ValueError(f"{m.group(1)}: width {img.shape[1]} is not {n} frames side by side (slot {k})")
-    w = img.shape[1] // n
-    return np.ascontiguousarray(img[:, k * w:(k + 1) * w])
+    return read_frames([ref])[0]
 
 def image_size(ref) -> tuple:
     "(H, W) of a frame reference (reads the image header via OpenCV)."

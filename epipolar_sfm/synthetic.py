@@ -47,7 +47,7 @@ def _check_size(size) -> tuple:
 def synthetic_intrinsics(size=(128, 416)) -> np.ndarray:
     "KITTI's colour-camera intrinsics (1242x375) resized to `size` = (H, W): float64 (3, 3)."
     H, W = _check_size(size)
-    return resize_intrinsics(torch.from_numpy(KITTI_K.copy()), KITTI_SIZE, (H, W)).numpy()
+    return resize_intrinsics(KITTI_K, KITTI_SIZE, (H, W))
 
 # %% ../nbs/05_synthetic.ipynb #e9a2fe2e
 FACE0 = 8                  # face ids below FACE0 are the world's fixed planes; 0 is the sky (no hit)
@@ -319,7 +319,7 @@ class _StreetWorld:
         self.with_moving, self.blur = bool(moving), float(blur)
         self.K = synthetic_intrinsics(self.size)
         H, W = self.size
-        self.K_render = resize_intrinsics(torch.from_numpy(self.K.copy()), (H, W), (H * ss, W * ss)).numpy()
+        self.K_render = resize_intrinsics(self.K, (H, W), (H * ss, W * ss))
         self._street()
         self._trajectory()
         self._static_world()
