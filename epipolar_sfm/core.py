@@ -14,10 +14,19 @@ import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'get_device', 'repo_root', 'shared_dir',
-           'fixture']
+__all__ = ['finite_checks', 'check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'get_device', 'repo_root',
+           'shared_dir', 'fixture']
 
 # %% ../nbs/00_core.ipynb #37f5d2f7
+_FINITE_CHECKS = [True]
+
+@contextlib.contextmanager
+def finite_checks(enabled: bool):
+    "Turn `check_tensor`'s finiteness test on or off inside the block (the training hot path turns it off)."
+    _FINITE_CHECKS.append(bool(enabled))
+    try: yield
+    finally: _FINITE_CHECKS.pop()
+
 def _fmt(spec) -> str:
     return "(" + ", ".join("*" if s is None else str(s) for s in spec) + ")"
 
@@ -37,7 +46,7 @@ def check_tensor(x, name: str, spec: tuple, dims: dict | None = None, finite: bo
             dims.setdefault(s, n)
         elif s != n:
             raise ValueError(f"{name}: expected shape {_fmt(spec)}, got {tuple(x.shape)}")
-    if finite and x.is_floating_point() and not bool(torch.isfinite(x).all()):
+    if finite and _FINITE_CHECKS[-1] and x.is_floating_point() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name}: expected finite values, got NaN or inf")
     return x
 

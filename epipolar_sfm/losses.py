@@ -251,7 +251,9 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg):
     # edge of the valid region see replicated values, not zeros (invalid pixels themselves are masked out)
     err = (tgt[None] - warped).abs().mean(2).reshape(G * B, 1, h, w_)     # target broadcast, not copied
     m = valid.to(err.dtype)
-    per_pair = lambda x: ((x * m).reshape(G, -1).sum(1) / m.reshape(G, -1).sum(1).clamp(min=1.0)).sum()
+    # mean over the valid pixels of each image, then over the batch (every image weighs the same, and a batch
+    # split across DDP ranks averages to the same loss), summed over the pairs
+    per_pair = lambda x: ((x * m).reshape(G, B, -1).sum(2) / m.reshape(G, B, -1).sum(2).clamp(min=1.0)).mean(1).sum()
     w, w_sum, w_cnt = None, err.new_zeros(()), err.new_zeros(())
     if cfg.epipolar:
         Eg = cat(E)

@@ -30,6 +30,10 @@ def _conv_block(cin: int, cout: int, k: int, stride: int, bn: bool, transpose: b
 def _crop_like(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     return x[:, :, :ref.shape[2], :ref.shape[3]]
 
+def _widen(channels, width: float) -> tuple:
+    "Channel counts multiplied by `width` (at least 4 each); width 1 is the paper's network."
+    return tuple(c if width == 1 else max(4, int(round(c * width))) for c in channels)
+
 def _init_weights(module: nn.Module):
     "Xavier-uniform weights and zero biases for every (transposed) convolution (SfMLearner's init)."
     for m in module.modules():
@@ -40,20 +44,22 @@ def _init_weights(module: nn.Module):
 class DepthNet(nn.Module):
     """DispNet-style encoder-decoder: `3*n_views` input channels (target first, values in [0, 1]) ->
     list of 4 inverse depths `[(B,1,H,W), (B,1,H/2,W/2), (B,1,H/4,W/4), (B,1,H/8,W/8)]` (finest first),
-    positive, each of unit mean per image when `normalize` (paper 4.2)."""
+    positive, each of unit mean per image when `normalize` (paper 4.2). `width` multiplies every channel count
+(1: the paper's network; smaller for CPU experiments)."""
     enc_channels = (32, 64, 128, 256, 512, 512, 512)
     enc_kernels = (7, 5, 3, 3, 3, 3, 3)
     dec_channels = (512, 512, 256, 128, 64, 32, 16)
 
     def __init__(self, n_views: int = 2, batch_norm: bool = True, kernel_growth: int = 0,
-                 normalize: bool = True, alpha: float = 10.0, beta: float = 0.01):
+                 normalize: bool = True, alpha: float = 10.0, beta: float = 0.01, width: float = 1.0):
         super().__init__()
         if n_views < 1: raise ValueError(f"n_views: expected >= 1, got {n_views}")
+        if not width > 0: raise ValueError(f"width: expected a channel multiplier > 0, got {width}")
         if kernel_growth < 0 or kernel_growth % 2: raise ValueError(f"kernel_growth: expected an even number >= 0, got {kernel_growth}")
         self.n_views, self.batch_norm, self.kernel_growth = n_views, batch_norm, kernel_growth
-        self.normalize, self.alpha, self.beta = normalize, alpha, beta
+        self.normalize, self.alpha, self.beta, self.width = normalize, alpha, beta, width
         g, bn = kernel_growth, batch_norm
-        enc, dec = self.enc_channels, self.dec_channels
+        enc, dec = _widen(self.enc_channels, width), _widen(self.dec_channels, width)
         self.encoder = nn.ModuleList()
         cin = 3 * n_views
         for c, k in zip(enc, self.enc_kernels):
@@ -103,12 +109,14 @@ class PoseNet(nn.Module):
     channels = (16, 32, 64, 128, 256, 256, 256)
     kernels = (7, 5, 3, 3, 3, 3, 3)
 
-    def __init__(self, n_frames: int = 3, batch_norm: bool = True, scale: float = 0.01):
+    def __init__(self, n_frames: int = 3, batch_norm: bool = True, scale: float = 0.01, width: float = 1.0):
         super().__init__()
+        if not width > 0: raise ValueError(f"width: expected a channel multiplier > 0, got {width}")
         if n_frames < 2: raise ValueError(f"n_frames: expected >= 2 (a target and a source), got {n_frames}")
         self.n_frames, self.batch_norm, self.scale = n_frames, batch_norm, scale
         cin, layers = 3 * n_frames, []
-        for c, k in zip(self.channels, self.kernels):
+        self.width = width
+        for c, k in zip(_widen(self.channels, width), self.kernels):
             layers.append(_conv_block(cin, c, k, 2, batch_norm)); cin = c
         self.encoder = nn.Sequential(*layers)
         self.pose_pred = nn.Conv2d(cin, 6 * (n_frames - 1), 1)
@@ -141,18 +149,19 @@ def depth_passes(depth_net: DepthNet, target: torch.Tensor, sources) -> list:
 # %% ../nbs/04_nets.ipynb #9b5bdc7e
 @dataclass(frozen=True)
 class NetConfig:
-    "Network side of a variant: depth-net views, batch norm, kernel growth, normalisation; pose-net frames."
+    "Network side of a variant: depth-net views, batch norm, kernel growth, normalisation, width; pose-net frames."
     n_views: int = 2
     batch_norm: bool = True
     kernel_growth: int = 0
     normalize: bool = True
     n_frames: int = 3
     pose_batch_norm: bool = True
+    width: float = 1.0          # channel multiplier of both nets (1: the paper's; the CPU ablation preset uses less)
 
     def build(self) -> tuple:
         "(DepthNet, PoseNet) of this configuration."
-        return (DepthNet(self.n_views, self.batch_norm, self.kernel_growth, self.normalize),
-                PoseNet(self.n_frames, self.pose_batch_norm))
+        return (DepthNet(self.n_views, self.batch_norm, self.kernel_growth, self.normalize, width=self.width),
+                PoseNet(self.n_frames, self.pose_batch_norm, width=self.width))
 
 NET_VARIANTS = {
     "final": NetConfig(), "first-order": NetConfig(), "no-epi": NetConfig(),

@@ -1,0 +1,129 @@
+"""Training end to end in separate processes: SIGKILL in the middle of a run and resume (bit-identical weights),
+two DDP processes (gloo, CPU) against one process with the same global batch, and `predict` on real KITTI frames."""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from epipolar_sfm.core import fixture
+
+SIZE = (64, 208)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    from epipolar_sfm.data import KittiOdometry, build_cache
+    from epipolar_sfm.synthetic import make_synthetic_dataset
+    root = tmp_path_factory.mktemp("world")
+    make_synthetic_dataset(root, n_sequences=1, n_frames=10, size=SIZE, seed=1, progress=False)
+    for seq in KittiOdometry(root).sequences: build_cache(seq, size=SIZE, workers=1, progress=False)
+    return root
+
+
+def _cfg(world, out, **kw):
+    d = dict(data=str(world), size=list(SIZE), batch_size=2, net={"width": 0.125}, workers=0, progress=False,
+             tensorboard="off", log_every=1, out=str(out))
+    d.update(kw)
+    return d
+
+
+def _script(cfg: dict, dump: bool = False) -> str:
+    return textwrap.dedent(f"""
+        import json, os, torch
+        from epipolar_sfm.train import TrainConfig, train
+        torch.set_num_threads(1)
+        run, nets = train(TrainConfig.from_dict(json.loads({json.dumps(json.dumps(cfg))})), return_nets=True)
+        if {dump}:
+            torch.save(nets.state_dict(), os.path.join({cfg['out']!r}, f"rank{{os.environ.get('RANK', '0')}}.pt"))
+    """)
+
+
+def _env():
+    return dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+
+
+def _weights(run):
+    from epipolar_sfm.train import read_checkpoint
+    ck = read_checkpoint(Path(run) / "checkpoints" / "last.pt")
+    return ck, {f"{n}.{k}": v for n in ("depth_net", "pose_net") for k, v in ck[n].items()}
+
+
+def test_sigkill_resume_is_bit_identical(world, tmp_path):
+    steps = 24
+    full = _cfg(world, tmp_path / "full", steps=steps, ckpt_every=2)
+    subprocess.run([sys.executable, "-c", _script(full)], check=True, env=_env(), timeout=300)
+    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2)
+    p = subprocess.Popen([sys.executable, "-c", _script(cut)], env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    target = tmp_path / "cut" / "checkpoints" / "step_00000006.pt"
+    t0 = time.time()
+    while not target.exists() and p.poll() is None and time.time() - t0 < 240: time.sleep(0.02)
+    assert p.poll() is None, "the run ended before it could be killed: " + p.stderr.read().decode()[-500:]
+    p.send_signal(signal.SIGKILL); p.wait()
+    ck, _ = _weights(tmp_path / "cut")
+    assert 6 <= ck["step"] < steps                     # killed in the middle, a checkpoint survived
+    subprocess.run([sys.executable, "-c", _script(cut)], check=True, env=_env(), timeout=300)   # the same command
+    a, wa = _weights(tmp_path / "full")
+    b, wb = _weights(tmp_path / "cut")
+    assert a["step"] == b["step"] == steps
+    assert wa.keys() == wb.keys()
+    assert all(torch.equal(wa[k], wb[k]) for k in wa), [k for k in wa if not torch.equal(wa[k], wb[k])][:5]
+    sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert all(torch.equal(sa[i][n], sb[i][n]) for i in sa for n in sa[i])
+    import pandas as pd
+    la, lb = pd.read_csv(tmp_path / "full" / "log.csv"), pd.read_csv(tmp_path / "cut" / "log.csv")
+    assert la.step.tolist() == lb.step.tolist()        # no step logged twice
+    np.testing.assert_array_equal(la.total.values, lb.total.values)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
+
+
+def test_ddp_two_processes_match_one(world, tmp_path):
+    # no batch norm: on CPU (gloo) PyTorch has no SyncBatchNorm, so BN statistics would be per process
+    net = {"width": 0.125, "batch_norm": False, "pose_batch_norm": False}
+    one = _cfg(world, tmp_path / "one", steps=3, batch_size=4, net=net, precision="fp32")
+    two = _cfg(world, tmp_path / "two", steps=3, batch_size=4, net=net, precision="fp32")
+    (tmp_path / "two").mkdir()
+    subprocess.run([sys.executable, "-c", _script(one, dump=True)], check=True, env=_env(), timeout=300)
+    script = tmp_path / "ddp.py"
+    script.write_text(_script(two, dump=True))
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+                        "--master_port", str(_free_port()), str(script)], env=_env(), timeout=300, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    w0, w1 = torch.load(tmp_path / "two" / "rank0.pt"), torch.load(tmp_path / "two" / "rank1.pt")
+    w = torch.load(tmp_path / "one" / "rank0.pt")
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)          # both ranks hold the same weights
+    # Adam moves every weight by about lr per step whatever the gradient's size, so compare in units of lr: the
+    # two runs differ only by the order of float sums (the all-reduce), not by what they compute
+    diffs = {k: (w0[k] - w[k]).abs().max().item() / 2e-4 for k in w}
+    print("largest difference, in units of lr:", max(diffs.values()))
+    assert max(diffs.values()) < 0.05, sorted(diffs.items(), key=lambda kv: -kv[1])[:3]
+    import pandas as pd
+    l1, l2 = pd.read_csv(tmp_path / "one" / "log.csv"), pd.read_csv(tmp_path / "two" / "log.csv")
+    np.testing.assert_allclose(l1[l1.kind == "train"].total.values, l2[l2.kind == "train"].total.values, rtol=1e-5)
+
+
+@pytest.mark.skipif(fixture("kitti_odometry") is None, reason="shared KITTI fixture absent")
+def test_predict_on_kitti_frames(world, tmp_path):
+    from epipolar_sfm.train import TrainConfig, cli_predict, train
+    run = train(TrainConfig.from_dict(_cfg(world, tmp_path / "run", steps=2)))
+    frames = sorted(fixture("kitti_odometry").rglob("image_0/*.png"))[:2]
+    out = tmp_path / "pred"
+    r = subprocess.run([sys.executable, "-c", "import sys; from epipolar_sfm.train import cli_predict; sys.exit(cli_predict(sys.argv[1:]))",
+                        str(run), *map(str, frames), "--out", str(out), "--no-progress"], env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for f in frames:
+        d = np.load(out / f"{f.stem}_depth.npy")
+        assert d.shape == (370, 1226) and np.isfinite(d).all() and (d > 0).all()
+        assert (out / f"{f.stem}_disp.png").is_file()
