@@ -1,31 +1,39 @@
-"""Forward+backward time of DepthNet and PoseNet, and of a full training step with the `final` loss.
+"""Time the training step of `epipolar_sfm` (the trainer's own step: `train.Nets` + `losses.total_loss` + Adam) in
+several configurations, alternating with the peer's step (SfmLearner-Pytorch, `shared/peers/sfmlearner_pytorch/
+time_step.py`) in the same run, so that the ratio is measured under the same load.
 
-Usage: python bench/step.py [--batch 4] [--size 128 416] [--iters 5] [--warmup 2] [--threads N]
-                            [--variant final] [--only depth,pose,loss,step]
+Usage: python bench/step.py [--variant final] [--batch 4] [--size 128 416] [--iters 5] [--warmup 2] [--rounds 2]
+                            [--dtypes fp32,bf16] [--formats nchw,channels_last] [--compile] [--device cpu|cuda]
+                            [--no-peer] [--breakdown]
 
-Compares float32 with `torch.autocast(<device>, torch.bfloat16)`, each in the default (NCHW) and the
-channels_last memory format. Rows:
-  depth  DepthNet(n_views) forward + backward on one pass, (B, 3*n_views, H, W)
-  pose   PoseNet(3) forward + backward, (B, 9, H, W)
-  loss   losses.total_loss forward + backward alone (the nets' outputs held fixed)
-  step   the training step: depth passes (one batch of S*B for a 2-view net) + pose + loss + backward
-         + Adam step
-Times are medians over --iters runs after --warmup runs; GFLOP from torch's FlopCounterMode (float32
-run), so GFLOP/s = GFLOP / median time. The machine may be shared: compare ratios within one run.
+Prints one JSON line per configuration and round:
+  {"variant", "dtype", "memory_format", "compile", "ms_per_step", "snippets_per_s", "gflop_per_step", "gflop_per_s"}
+and one per peer run: {"peer": "SfmLearner-Pytorch", "ms_per_step": {"fp32", "bf16"}}; then a summary table with
+the best step of each side and their ratio. GFLOP from torch's FlopCounterMode (one float32 step; convolutions and
+matmuls only). Times are medians over --iters steps after --warmup. The machine may be shared: compare within a run.
+--breakdown adds the depth net, the pose net and the loss alone (forward + backward) for each configuration.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import torch
 
 from epipolar_sfm.epipolar import essential_from_pose
 from epipolar_sfm.geometry import pose_vec2mat
 from epipolar_sfm.losses import total_loss
-from epipolar_sfm.nets import depth_passes, variant
+from epipolar_sfm.nets import variant
+from epipolar_sfm.train import Nets
+
+PEER = Path(__file__).resolve().parents[2] / "shared" / "peers" / "sfmlearner_pytorch" / "time_step.py"
 
 
 def make_batch(B, H, W, S=2, seed=0):
@@ -40,11 +48,16 @@ def make_batch(B, H, W, S=2, seed=0):
     return tgt, srcs, K, E, ok
 
 
-def timeit(fn, iters, warmup):
+def sync(dev):
+    if dev.type == "cuda": torch.cuda.synchronize()
+
+
+def timeit(fn, iters, warmup, dev):
     for _ in range(warmup): fn()
+    sync(dev)
     ts = []
     for _ in range(iters):
-        t0 = time.perf_counter(); fn(); ts.append(time.perf_counter() - t0)
+        t0 = time.perf_counter(); fn(); sync(dev); ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
 
 
@@ -55,89 +68,114 @@ def gflop(fn):
     return fc.get_total_flops() / 1e9
 
 
+class Step:
+    "One configuration of the trainer's step."
+    def __init__(self, v, batch, dev, dtype, fmt, compile_):
+        self.dev, self.dtype, self.v = dev, dtype, v
+        torch.manual_seed(0)
+        self.nets = Nets(*v.net.build()).to(dev).train()
+        self.mf = torch.channels_last if fmt == "channels_last" else torch.contiguous_format
+        self.nets.to(memory_format=self.mf)
+        self.fwd = torch.compile(self.nets) if compile_ else self.nets
+        self.opt = torch.optim.Adam(self.nets.parameters(), lr=2e-4, betas=(0.9, 0.999))
+        tgt, srcs, K, E, ok = [x.to(dev) for x in batch]
+        cv = lambda x: x.contiguous(memory_format=self.mf) if x.dim() == 4 else x
+        self.tgt, self.srcs, self.K, self.E, self.ok = cv(tgt), srcs, K, E, ok
+
+    def ac(self):
+        if self.dtype == "fp32": return contextlib.nullcontext()
+        return torch.autocast(self.dev.type, dtype=torch.bfloat16 if self.dtype == "bf16" else torch.float16)
+
+    def step(self):
+        self.opt.zero_grad(set_to_none=True)
+        with self.ac():
+            disps, poses = self.fwd(self.tgt, self.srcs)
+        loss, _ = total_loss(self.tgt, self.srcs, disps, poses.float(), self.K, self.E, self.ok, self.v.loss)
+        loss.backward()
+        self.opt.step()
+
+    def parts(self):
+        "depth net, pose net, loss alone: forward + backward each."
+        n, S = self.v.net.n_views, self.srcs.shape[1]
+        x_d = torch.cat([self.tgt, self.srcs[:, 0]], 1) if n == 2 else torch.cat([self.tgt, *self.srcs.unbind(1)][:n], 1)
+        if n == 2: x_d = torch.cat([x_d, torch.cat([self.tgt, self.srcs[:, 1]], 1)], 0)
+        x_p = torch.cat([self.tgt, *self.srcs.unbind(1)], 1)
+        with torch.no_grad(), self.ac():
+            fixed_d, fixed_p = self.nets(self.tgt, self.srcs)
+        fixed_d = [[d.float() for d in p] for p in fixed_d]
+        def depth():
+            with self.ac(): out = self.nets.depth_net(x_d)
+            sum(d.float().mean() for d in out).backward()
+        def pose():
+            with self.ac(): out = self.nets.pose_net(x_p)
+            out.float().square().sum().backward()
+        def loss():
+            d = [[x.clone().requires_grad_() for x in p] for p in fixed_d]
+            q = fixed_p.float().clone().requires_grad_()
+            total_loss(self.tgt, self.srcs, d, q, self.K, self.E, self.ok, self.v.loss)[0].backward()
+        return dict(depth=depth, pose=pose, loss=loss)
+
+
+def run_peer(iters, warmup):
+    if not PEER.is_file(): return {"peer": "SfmLearner-Pytorch", "error": f"{PEER} not found"}
+    r = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(PEER.parent)!r}); import time_step; "
+                        f"time_step.main(iters={iters}, warmup={warmup})"], capture_output=True, text=True, timeout=1800)
+    line = [l for l in r.stdout.splitlines() if l.startswith("{")]
+    if r.returncode or not line: return {"peer": "SfmLearner-Pytorch", "error": r.stderr[-300:]}
+    return json.loads(line[-1])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", default="final")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=2, help="ours and the peer's, alternately, this many times")
+    ap.add_argument("--dtypes", default=None, help="comma list of fp32, bf16, fp16 (default: fp32,bf16; cuda: bf16)")
+    ap.add_argument("--formats", default="nchw,channels_last")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks")
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--variant", default="final")
-    ap.add_argument("--only", default="depth,pose,loss,step")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--breakdown", action="store_true")
     a = ap.parse_args(argv)
     if a.threads: torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
     B, (H, W) = a.batch, a.size
     v = variant(a.variant)
-    rows = a.only.split(",")
-    tgt, srcs, K, E, ok = [x.to(dev) for x in make_batch(B, H, W)]
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}, batch {B}, {H}x{W}, "
-          f"variant {a.variant}, iters {a.iters} (median), warmup {a.warmup}")
-
-    results = []
-    flops = {}
-    for fmt in ("nchw", "channels_last"):
-        mf = torch.channels_last if fmt == "channels_last" else torch.contiguous_format
-        torch.manual_seed(0)
-        dnet, pnet = [m.to(dev).train().to(memory_format=mf) for m in v.net.build()]
-        opt = torch.optim.Adam([*dnet.parameters(), *pnet.parameters()], lr=2e-4)
-        cv = lambda x: x.contiguous(memory_format=mf)
-        t_, s_ = cv(tgt), [cv(s) for s in srcs.unbind(1)]
-        x_depth = cv(torch.cat([tgt, *srcs.unbind(1)][: v.net.n_views], 1))
-        x_pose = cv(torch.cat([tgt, *srcs.unbind(1)], 1))
-        with torch.no_grad():
-            fixed_disps = [[d.detach() for d in p] for p in depth_passes(dnet, t_, s_)]
-            fixed_pose = pnet(x_pose).detach()
-        for prec in ("fp32", "bf16"):
-            ac = ((lambda: torch.autocast(dev.type, torch.bfloat16)) if prec == "bf16" else contextlib.nullcontext)
-
-            def f_depth():
-                with ac(): out = dnet(x_depth)
-                sum(d.float().mean() for d in out).backward()
-
-            def f_pose():
-                with ac(): out = pnet(x_pose)
-                out.float().square().sum().backward()
-
-            def f_loss():
-                disps = [[d.clone().requires_grad_() for d in p] for p in fixed_disps]
-                pose = fixed_pose.clone().requires_grad_()
-                with ac(): loss, _ = total_loss(t_, s_, disps, pose, K, E, ok, v.loss)
-                loss.backward()
-
-            def f_step():
-                opt.zero_grad(set_to_none=True)
-                with ac():
-                    disps = depth_passes(dnet, t_, s_)
-                    pose = pnet(x_pose)
-                    loss, _ = total_loss(t_, s_, disps, pose, K, E, ok, v.loss)
-                loss.backward()
-                opt.step()
-
-            fns = dict(depth=f_depth, pose=f_pose, loss=f_loss, step=f_step)
-            for name in rows:
-                fn = fns[name]
-                if name not in flops and prec == "fp32" and fmt == "nchw":
-                    dnet.zero_grad(); pnet.zero_grad()
-                    flops[name] = gflop(fn)
-                t = timeit(fn, a.iters, a.warmup)
-                results.append((name, fmt, prec, t))
-                print(f"  {name:5s} {fmt:13s} {prec}: {t * 1000:8.1f} ms", flush=True)
-
-    # table
-    print()
-    print(f"{'item':6s} {'GFLOP':>7s} | " + " | ".join(f"{f'{fmt} {p}':>26s}" for fmt in ("nchw", "channels_last") for p in ("fp32", "bf16")))
-    for name in rows:
-        cells = []
-        base = next(t for n, f, p, t in results if n == name and f == "nchw" and p == "fp32")
-        for fmt in ("nchw", "channels_last"):
-            for p in ("fp32", "bf16"):
-                t = next(t for n, f, pp, t in results if n == name and f == fmt and pp == p)
-                gfs = f"{flops[name] / t:5.0f}" if flops[name] >= 0.05 else "    -"
-                cells.append(f"{t * 1000:7.0f} ms {gfs} GF/s x{base / t:4.2f}")
-        print(f"{name:6s} {flops[name]:7.1f} | " + " | ".join(f"{c:>26s}" for c in cells))
-    print("(x = speed-up over nchw fp32; GF/s = float32 FLOP count / time)")
+    dtypes = (a.dtypes or ("bf16" if dev.type == "cuda" else "fp32,bf16")).split(",")
+    configs = [(d, f, c) for c in ([False, True] if a.compile else [False]) for f in a.formats.split(",") for d in dtypes]
+    peer = not a.no_peer and dev.type == "cpu"
+    print(f"# torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}, batch {B}, {H}x{W}, "
+          f"variant {a.variant}, median of {a.iters} after {a.warmup}", flush=True)
+    batch = make_batch(B, H, W)
+    steps = {cfg: Step(v, batch, dev, *cfg) for cfg in configs}
+    fl = gflop(steps[configs[0]].step) if not configs[0][2] else gflop(Step(v, batch, dev, "fp32", "nchw", False).step)
+    ours, theirs = [], []
+    for r in range(a.rounds):
+        for cfg, s in steps.items():
+            t = timeit(s.step, a.iters, a.warmup, dev)
+            row = dict(variant=a.variant, dtype=cfg[0], memory_format=cfg[1], compile=cfg[2], ms_per_step=round(t * 1000, 1),
+                       snippets_per_s=round(B / t, 2), gflop_per_step=round(fl, 1), gflop_per_s=round(fl / t, 1), round=r)
+            if a.breakdown:
+                row["parts_ms"] = {k: round(timeit(f, a.iters, 1, dev) * 1000, 1) for k, f in s.parts().items()}
+            print(json.dumps(row), flush=True); ours.append(row)
+        if peer:
+            p = run_peer(a.iters, a.warmup); p["round"] = r
+            print(json.dumps(p), flush=True); theirs.append(p)
+    best = min(ours, key=lambda r: r["ms_per_step"])
+    print(f"\n{'configuration':40s} {'ms/step (best of rounds)':>26s}")
+    for cfg in configs:
+        rs = [r for r in ours if (r["dtype"], r["memory_format"], r["compile"]) == cfg]
+        print(f"{a.variant + ' ' + ' '.join(map(str, cfg)):40s} {min(r['ms_per_step'] for r in rs):26.1f}")
+    if theirs and all("ms_per_step" in p for p in theirs):
+        pv = [x for p in theirs for x in p["ms_per_step"].values() if isinstance(x, (int, float))]
+        pb = min(pv)
+        print(f"{'SfmLearner-Pytorch (best of fp32, bf16)':40s} {pb:26.1f}")
+        print(f"\nbest {a.variant} step / best peer step = {best['ms_per_step']:.0f} / {pb:.0f} = {best['ms_per_step'] / pb:.2f}"
+              f"   ({best['gflop_per_s']:.0f} GFLOP/s reached by ours; {fl:.1f} GFLOP per step)")
     return 0
 
 

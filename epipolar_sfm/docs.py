@@ -8,15 +8,26 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import sys
 from pathlib import Path
 
 from .core import atomic_write_text, repo_root
 
 # %% auto #0
-__all__ = ['process_notebook', 'notebook_to_markdown', 'build_readme', 'cli_readme', 'build_docs', 'cli_docs']
+__all__ = ['process_notebook', 'notebook_to_markdown', 'build_readme', 'cli_readme', 'quarto_attrs', 'quarto_markdown',
+           'quarto_html', 'doc_pages', 'build_docs', 'cli_docs']
 
 # %% ../nbs/11_docs.ipynb #9c13cb5c
 _directive = re.compile(r"^\s*#\|\s*([\w-]+)\s*:\s*(.*?)\s*$")
+
+def _config(root: Path):
+    "nbdev's configuration of the checkout at `root` (nbdev's own `get_config` looks from the working directory)."
+    from nbdev.config import get_config
+    old = os.getcwd()
+    try:
+        os.chdir(root)
+        return get_config.__wrapped__(path=root)
+    finally: os.chdir(old)
 
 def _frontmatter(src: str) -> dict:
     import yaml                                   # a dependency of nbdev
@@ -42,6 +53,7 @@ def process_notebook(path) -> "nbformat.NotebookNode":
         os.chdir(old_cwd)
         if old_env is None: os.environ.pop("IN_TEST", None)
         else: os.environ["IN_TEST"] = old_env
+    for c in nb.cells: c.pop("has_sd", None)      # nbdev's mark of show_doc cells: not nbformat
     nb = nbformat.reads(nb2str(nb), as_version=4)
     cells = []
     for c in nb.cells:
@@ -85,8 +97,7 @@ def build_readme(root=None, out=None) -> Path:
     root = Path(root) if root else repo_root()
     if root is None or not (root / "settings.ini").exists():
         raise ValueError(f"root: expected a checkout with settings.ini, got {root}")
-    from nbdev.config import get_config
-    cfg = get_config(path=root)
+    cfg = _config(root)
     src = root / cfg.nbs_path.relative_to(cfg.config_path) / cfg.get("readme_nb", "index.ipynb")
     text = ("<!-- WARNING: generated from nbs/index.ipynb by `epipolar-sfm readme` (or `nbdev_readme`); "
             "edit the notebook, not this file. -->\n\n" + notebook_to_markdown(src))
@@ -101,31 +112,285 @@ def cli_readme(argv: list[str] | None = None) -> int:
     print(f"wrote {build_readme(a.root, a.out)}")
     return 0
 
-# %% ../nbs/11_docs.ipynb #893ee25a
+# %% ../nbs/11_docs.ipynb #f499e17f
+_attr_tok = re.compile(r'([#.][\w:-]+)|([\w-]+)=(?:"([^"]*)"|\'([^\']*)\'|([^\s"\']+))')
+
+def quarto_attrs(spec: str) -> dict | None:
+    "Pandoc/Quarto attributes `{#id .class key=\"value\"}` as an HTML attribute dict (None: not attribute syntax)."
+    spec = spec.strip()
+    if not spec: return None
+    attrs, classes, pos = {}, [], 0
+    for m in _attr_tok.finditer(spec):
+        if spec[pos:m.start()].strip(): return None        # something that is not an attribute
+        pos = m.end()
+        if m.group(1):
+            if m.group(1)[0] == "#": attrs["id"] = m.group(1)[1:]
+            else: classes.append(m.group(1)[1:])
+        else: attrs[m.group(2)] = next(v for v in m.group(3, 4, 5) if v is not None)
+    if spec[pos:].strip(): return None
+    if classes: attrs["class"] = " ".join(classes + ([attrs["class"]] if "class" in attrs else []))
+    return attrs
+
+def _attr_html(attrs: dict) -> str:
+    from html import escape
+    return "".join(f' {k}="{escape(str(v), quote=True)}"' for k, v in attrs.items())
+
+_fence = re.compile(r"^(\s*)(`{3,}|~{3,})\s*(.*)$")
+_div_open = re.compile(r"^\s*(:{3,})\s*(?:\{([^}]*)\}|([\w-]+))\s*$")
+_div_close = re.compile(r"^\s*:{3,}\s*$")
+_head_attr = re.compile(r"^(#{1,6}\s.*?)\s+\{([^{}]*)\}\s*$")
+_callouts = {"note": "Note", "tip": "Tip", "warning": "Warning", "important": "Important", "caution": "Caution"}
+
+def quarto_markdown(src: str) -> str:
+    "Quarto's block syntax as plain Markdown + HTML: fenced divs (callouts), heading attributes, `{.lang}` fences."
+    out, lines, stack, fence = [], src.split("\n"), [], None
+    i = 0
+    while i < len(lines):
+        line = lines[i]; i += 1
+        m = _fence.match(line)
+        if fence is not None:                                  # inside a code block: copy, look for its end
+            out.append(line)
+            if m and m.group(2)[0] == fence[0] and len(m.group(2)) >= len(fence) and not m.group(3).strip(): fence = None
+            continue
+        if m:
+            info = m.group(3).strip()
+            if info.startswith("{=html}"):                     # raw HTML block: copy its body as it is
+                j = i
+                while j < len(lines) and not lines[j].strip().startswith(m.group(2)): j += 1
+                out += ["", *lines[i:j], ""]; i = j + 1; continue
+            im = re.match(r"^\{\.?([\w+-]+)[^}]*\}$", info)    # ```{.python} / ```{python}
+            if im: line = f"{m.group(1)}{m.group(2)}{im.group(1)}"
+            fence = m.group(2); out.append(line); continue
+        dm = _div_open.match(line)
+        if dm:
+            attrs = quarto_attrs(dm.group(2)) if dm.group(2) is not None else {"class": dm.group(3)}
+            attrs = attrs or {}
+            cls = attrs.get("class", "").split()
+            kind = next((c[len("callout-"):] for c in cls if c.startswith("callout-") and c[8:] in _callouts), None)
+            title = attrs.pop("title", None)
+            if kind:
+                attrs["class"] = " ".join(["callout"] + cls)
+                k = i                                          # Quarto takes a leading heading as the title
+                while k < len(lines) and not lines[k].strip(): k += 1
+                hm = re.match(r"^#{1,6}\s+(.*?)\s*#*\s*$", lines[k]) if k < len(lines) else None
+                if hm and title is None: title, i = hm.group(1), k + 1
+                title = title or _callouts[kind]
+            head = f'<div class="callout-title">{title}</div>' if kind else ""
+            out += ["", f"<div{_attr_html(attrs)}>{head}", ""]; stack.append(line); continue
+        if stack and _div_close.match(line):
+            stack.pop(); out += ["", "</div>", ""]; continue
+        hm = _head_attr.match(line)
+        if hm and quarto_attrs(hm.group(2)) is not None: line = hm.group(1)
+        out.append(line)
+    out += ["", "</div>", ""] * len(stack)                  # unclosed fenced divs
+    return "\n".join(out)
+
+_code_seg = re.compile(r"(<pre\b.*?</pre>|<code\b.*?</code>|<script\b.*?</script>|<style\b.*?</style>)", re.S)
+_link_attr = re.compile(r"(<(a|img)\b[^>]*?)(\s*/?)>((?:(?!</a>).)*?</a>)?\{([^{}]*)\}", re.S)
+_span_attr = re.compile(r"\[([^\[\]<>]*)\]\{([^{}]*)\}")
+
+def quarto_html(html: str) -> str:
+    "Quarto's inline attribute syntax left in rendered HTML (`[source](url){target=...}`, `![](x){width=..}`, `[text]{.cls}`) as HTML attributes."
+    from html import unescape
+    def link(m):
+        attrs = quarto_attrs(unescape(m.group(5)))
+        if attrs is None: return m.group(0)
+        if attrs.get("target") == "_blank": attrs.setdefault("rel", "noopener")
+        return f"{m.group(1)}{_attr_html(attrs)}{m.group(3)}>{m.group(4) or ''}"
+    def span(m):
+        attrs = quarto_attrs(unescape(m.group(2)))
+        return m.group(0) if attrs is None else f"<span{_attr_html(attrs)}>{m.group(1)}</span>"
+    parts = _code_seg.split(html)
+    for k in range(0, len(parts), 2): parts[k] = _span_attr.sub(span, _link_attr.sub(link, parts[k]))
+    return "".join(parts)
+
+# %% ../nbs/11_docs.ipynb #bd53d37b
+def _asset_dir() -> Path:
+    "The docs' static files shipped with the package: the stylesheet and KaTeX."
+    import epipolar_sfm
+    d = Path(epipolar_sfm.__file__).parent / "assets"
+    if not (d / "docs.css").exists() or not (d / "katex" / "katex.min.js").exists():
+        raise FileNotFoundError(f"docs assets: expected docs.css and katex/ in {d} (package data of epipolar_sfm)")
+    return d
+
+def _math_renderer():
+    from html import escape
+    from mistune import HTMLRenderer
+    from nbconvert.filters.markdown_mistune import IPythonRenderer
+    class MathRenderer(IPythonRenderer):
+        "nbconvert's renderer, with TeX put in `.math` elements that KaTeX typesets in the browser."
+        def block_math(self, body): return f'<span class="math display">{escape(body, quote=False)}</span>'
+        def inline_math(self, body): return f'<span class="math inline">{escape(body, quote=False)}</span>'
+        # nbconvert re-parses every raw HTML block to embed images, closing the `<div>` that opens a callout
+        def block_html(self, html): return super().block_html(html) if "<img" in html else HTMLRenderer.block_html(self, html)
+        def inline_html(self, html): return super().inline_html(html) if "<img" in html else HTMLRenderer.inline_html(self, html)
+        def latex_environment(self, name, body):
+            tex = "\\begin{" + name + "}" + body + "\\end{" + name + "}"
+            return f'<span class="math display">{escape(tex, quote=False)}</span>'
+    return MathRenderer
+
+def _page_exporter():
+    from nbconvert import HTMLExporter
+    from nbconvert.filters.markdown_mistune import MarkdownWithMath
+    from jinja2 import pass_context
+    from traitlets.config import Config
+    Renderer = _math_renderer()
+    class PageExporter(HTMLExporter):
+        "nbconvert's `basic` HTML (cells only, no prompts); Markdown with Quarto syntax and `.math` elements."
+        @pass_context
+        def markdown2html(self, context, source):
+            cell = context.get("cell", {})
+            r = Renderer(escape=False, attachments=cell.get("attachments", {}), embed_images=self.embed_images,
+                         path=context.get("resources", {}).get("metadata", {}).get("path", ""),
+                         anchor_link_text=self.anchor_link_text, exclude_anchor_links=self.exclude_anchor_links)
+            return quarto_html(MarkdownWithMath(renderer=r).render(quarto_markdown(source)))
+    cfg = Config()
+    cfg.TagRemovePreprocessor.enabled = True
+    cfg.TagRemovePreprocessor.remove_input_tags = {"remove_input"}
+    cfg.TagRemovePreprocessor.remove_all_outputs_tags = {"remove_output"}
+    return PageExporter(config=cfg, template_name="basic", exclude_input_prompt=True,
+                        exclude_output_prompt=True, embed_images=True, anchor_link_text="#")
+
+def doc_pages(root=None) -> list:
+    "The notebooks of `nbs/` in reading order, as `(notebook, page path relative to the docs folder)`: index first, then by name, sub-folders after."
+    root = Path(root) if root else repo_root()
+    cfg = _config(root)
+    nbs = [p for p in cfg.nbs_path.rglob("*.ipynb")
+           if not any(q.startswith((".", "_")) for q in p.relative_to(cfg.nbs_path).parts)]
+    def key(p):
+        rel = p.relative_to(cfg.nbs_path)
+        return (len(rel.parts) > 1, rel.parent.as_posix(), rel.stem != "index", rel.name)
+    return [(p, p.relative_to(cfg.nbs_path).with_suffix(".html")) for p in sorted(nbs, key=key)]
+
+def _title(nb, fallback: str) -> tuple:
+    "The `# title` and `> description` of a processed notebook."
+    for c in nb.cells:
+        if c.cell_type == "markdown":
+            t = re.search(r"^#\s+(.+?)\s*$", c.source, re.M)
+            d = re.search(r"^>\s*(.+?)\s*$", c.source, re.M)
+            if t: return re.sub(r"[`*]", "", t.group(1)), (d.group(1) if d else "")
+    return fallback, ""
+
+def _local_links(html: str, here: str, site: str, names: dict) -> str:
+    "nbdev's links into the Quarto site (`https://host/base/losses.html#x`) made links to the pages here."
+    import posixpath
+    if not site: return html
+    def sub(m):
+        page, frag = m.group(1), m.group(2) or ""
+        if page not in names: return m.group(0)
+        return 'href="' + posixpath.relpath(names[page], posixpath.dirname(here) or ".") + frag + '"'
+    return re.sub(r'href="' + re.escape(site.rstrip("/")) + r'/([\w./-]+?\.html)(#[^"]*)?"', sub, html)
+
+_page = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{title} · {lib}</title>
+<meta name="description" content="{desc}">
+<meta name="generator" content="epipolar-sfm docs">
+<link rel="stylesheet" href="{up}katex/katex.min.css">
+<link rel="stylesheet" href="{up}styles.css">
+</head>
+<body>
+<input type="checkbox" id="nav-toggle" class="nav-toggle" aria-hidden="true">
+<header class="topbar"><a class="brand" href="{home}">{lib}</a><label for="nav-toggle" class="nav-button" title="Pages">&#9776; Pages</label></header>
+<div class="layout">
+<nav class="sidebar" aria-label="Pages">
+<ul>
+{nav}
+</ul>
+</nav>
+<main class="content">
+{body}
+<footer class="pager">{pager}</footer>
+</main>
+</div>
+<script src="{up}katex/katex.min.js"></script>
+<script>
+document.querySelectorAll(".math").forEach(function (el) {{
+  if (window.katex) katex.render(el.textContent, el, {{displayMode: el.classList.contains("display"), throwOnError: false}});
+}});
+</script>
+</body>
+</html>
+"""
+
+# %% ../nbs/11_docs.ipynb #671cfe2d
+def _stylesheet(assets: Path) -> str:
+    "The one stylesheet of the pages: docs.css and Pygments' colours for code."
+    from pygments.formatters import HtmlFormatter
+    return (assets / "docs.css").read_text(encoding="utf-8") + "\n/* code colours (Pygments 'default') */\n" + \
+        HtmlFormatter(style="default").get_style_defs(".highlight")
+
+def _write(path: Path, text: str) -> Path:
+    p = atomic_write_text(path, text)
+    os.chmod(p, 0o644)                            # pages are served as they are: readable by a web server
+    return p
+
 def build_docs(root=None, out=None) -> list:
-    "Render every notebook of `nbs/` to HTML in `out` (default: settings.ini's doc_path), with an index page."
+    "Render every notebook of `nbs/` (sub-folders too) to an HTML page in `out` (default: settings.ini's doc_path), with navigation, the stylesheet and KaTeX."
+    import posixpath, shutil, traceback
+    import nbformat
+    from html import escape
     root = Path(root) if root else repo_root()
     if root is None or not (root / "settings.ini").exists():
         raise ValueError(f"root: expected a checkout with settings.ini, got {root}")
-    from nbdev.config import get_config
-    cfg = get_config(path=root)
+    cfg = _config(root)
     out = Path(out) if out else cfg.doc_path
-    nbs = sorted(p for p in cfg.nbs_path.rglob("*.ipynb") if not any(q.startswith((".", "_")) for q in p.parts[-2:]))
-    exp, written, links = _exporter("html"), [], []
-    for nb_path in nbs:
-        rel = nb_path.relative_to(cfg.nbs_path).with_suffix(".html")
-        body, _ = exp.from_notebook_node(process_notebook(nb_path))
-        written.append(atomic_write_text(out / rel, body))
-        links.append(f'<li><a href="{rel.as_posix()}">{rel.with_suffix("").as_posix()}</a></li>')
-    atomic_write_text(out / "toc.html", "<html><body><h1>epipolar_sfm</h1><ul>" + "".join(links) + "</ul></body></html>")
+    assets = _asset_dir()
+    pages, exp, failed = doc_pages(root), _page_exporter(), []
+    rendered = []                                 # (page, title, description, body)
+    for nb_path, rel in pages:
+        try:
+            nb = process_notebook(nb_path)
+            body, _ = exp.from_notebook_node(nb)
+            title, desc = _title(nb, rel.stem)
+        except Exception as e:                    # one broken notebook must not hide the others: report it at the end
+            failed.append(f"{nb_path.relative_to(root)}: {type(e).__name__}: {(str(e).strip().splitlines() or [''])[0]}")
+            try: title, desc = _title(nbformat.read(nb_path, as_version=4), rel.stem)
+            except Exception: title, desc = rel.stem, ""
+            body = (f'<h1>{escape(title)}</h1><div class="callout callout-warning"><div class="callout-title">'
+                    f'This notebook did not render</div><pre>{escape(traceback.format_exc())}</pre></div>')
+        rendered.append((rel.as_posix(), title, desc, body))
+    site = (cfg.get("doc_host", "") or "") + (cfg.get("doc_baseurl", "") or "")
+    unnumbered = lambda p: posixpath.join(posixpath.dirname(p), re.sub(r"^\d+_", "", posixpath.basename(p)))
+    names = {**{unnumbered(p): p for p, *_ in rendered}, **{p: p for p, *_ in rendered}}
+    lib, written = cfg.get("lib_name", "docs"), []
+    for k, (page, title, desc, body) in enumerate(rendered):
+        here = posixpath.dirname(page) or "."
+        link = lambda p: posixpath.relpath(p, here)
+        nav, section = [], ""
+        for p, t, d, _ in rendered:
+            sec = posixpath.dirname(p)
+            if sec != section:
+                label = escape(re.sub(r"^\d+_", "", sec))
+                nav.append(f'<li class="nav-section">{label}</li>'); section = sec
+            cur = ' class="current" aria-current="page"' if p == page else ""
+            nav.append(f'<li><a href="{link(p)}"{cur} title="{escape(d)}">{escape(t)}</a></li>')
+        prev = f'<a class="prev" href="{link(rendered[k-1][0])}">&larr; {escape(rendered[k-1][1])}</a>' if k else ""
+        nxt = (f'<a class="next" href="{link(rendered[k+1][0])}">{escape(rendered[k+1][1])} &rarr;</a>'
+               if k + 1 < len(rendered) else "")
+        html = _page.format(title=escape(title), desc=escape(desc), lib=escape(lib), up="../" * page.count("/"),
+                            home=link(rendered[0][0]), nav="\n".join(nav), pager=prev + nxt,
+                            body=_local_links(body, page, site, names))
+        written.append(_write(out / page, html))
+    for old in out.rglob("*.html"):                # pages of notebooks that were renamed or removed since the last build
+        if old not in written and '<meta name="generator" content="epipolar-sfm docs">' in old.read_text(errors="replace"):
+            old.unlink()
+    _write(out / "styles.css", _stylesheet(assets))
+    shutil.copytree(assets / "katex", out / "katex", dirs_exist_ok=True)
+    if failed: raise RuntimeError(f"{len(failed)} notebook(s) did not render (their pages say why):\n" + "\n".join(failed))
     return written
 
 def cli_docs(argv: list[str] | None = None) -> int:
-    "Render the notebooks to HTML pages (no Quarto needed); `nbdev_docs` does the same with Quarto."
+    "Render the notebooks to HTML pages with navigation and typeset maths (no Quarto, no network); `nbdev_docs` is the Quarto way."
     p = argparse.ArgumentParser(prog="epipolar-sfm docs", description=cli_docs.__doc__)
     p.add_argument("--out", default=None, help="output folder (default: doc_path of settings.ini, _docs)")
     p.add_argument("--root", default=None, help="repository root (default: found from the working directory)")
     a = p.parse_args(argv)
-    files = build_docs(a.root, a.out)
+    try: files = build_docs(a.root, a.out)
+    except RuntimeError as e:                     # notebooks that did not render: the others are written
+        print(f"epipolar-sfm docs: {e}", file=sys.stderr); return 1
     print(f"wrote {len(files)} pages" + (f" to {files[0].parent}" if files else ""))
     return 0

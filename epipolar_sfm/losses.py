@@ -169,6 +169,8 @@ class LossConfig:
     lambda_depth: float = 0.5
     smooth_scale_decay: float = 1.0     # smoothness at scale l weighted by decay**-l (SfMLearner: 2)
     min_disp: float = 1e-2              # depth = 1 / max(disp, min_disp)
+    min_reprojection: bool = False      # monodepth2: per pixel, the smaller error over the sources (SSIM + weighted L1)
+    automask: bool = False              # monodepth2: drop pixels that the unwarped source already explains better
 
     def __post_init__(self):
         choices = dict(epipolar_residual=("algebraic", "sampson"), smoothness=SMOOTHNESS_ORDERS,
@@ -181,6 +183,8 @@ class LossConfig:
         if not self.epipolar_max_weight >= 1: raise ValueError(f"LossConfig.epipolar_max_weight: expected >= 1, got {self.epipolar_max_weight}")
         if not self.min_disp > 0: raise ValueError(f"LossConfig.min_disp: expected > 0, got {self.min_disp}")
         if not self.smooth_scale_decay > 0: raise ValueError(f"LossConfig.smooth_scale_decay: expected > 0, got {self.smooth_scale_decay}")
+        if self.automask and not self.min_reprojection:
+            raise ValueError("LossConfig.automask: needs min_reprojection=True (the mask compares per-pixel minima)")
         if not (isinstance(self.n_scales, int) and self.n_scales >= 1):
             raise ValueError(f"LossConfig.n_scales: expected an int >= 1, got {self.n_scales!r}")
 
@@ -198,6 +202,8 @@ LOSS_VARIANTS = {
                              lambda_smooth=0.5, smooth_scale_decay=2.0, depth_consistency=False),
     "three-view": LossConfig(),
     "three-view-large": LossConfig(),
+    # beyond the paper: the epipolar weight with monodepth2's per-pixel minimum reprojection and auto-masking
+    "final+": LossConfig(min_reprojection=True, automask=True),
 }
 
 def loss_variant(name: str) -> LossConfig:
@@ -238,11 +244,22 @@ def _upsample(d: torch.Tensor, hw) -> torch.Tensor:
     if tuple(d.shape[-2:]) == tuple(hw): return d
     return F.interpolate(d, size=tuple(hw), mode="bilinear", align_corners=False)
 
-def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg):
+def _dssim_map(tgt, tgt_stats, ys, G, B, C, h, w_):
+    "(1 - SSIM)/2 per pixel, clamped to [0, 1], averaged over channels: (G*B, 1, h, w) for G images `ys` (G, B, C, h, w)."
+    C1, C2 = 0.01 ** 2, 0.03 ** 2
+    mu_x, s_x = (t[None] for t in tgt_stats)
+    flat = lambda z: z.reshape(G * B, C, h, w_)
+    mu_y, s_y = (t.reshape(G, B, C, h, w_) for t in _ssim_stats(flat(ys)))
+    s_xy = _box3(flat(tgt[None] * ys)).reshape(G, B, C, h, w_) - mu_x * mu_y
+    ssim_map = ((2 * mu_x * mu_y + C1) * (2 * s_xy + C2)) / ((mu_x * mu_x + mu_y * mu_y + C1) * (s_x + s_y + C2))
+    return ((1 - ssim_map) / 2).clamp(0, 1).mean(2).reshape(G * B, 1, h, w_)
+
+def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
     """Photometric and SSIM terms of G (scale, source) pairs at one resolution, batched as G*B.
 
     tgt `(B,3,h,w)`; srcs, depths: lists of G `(B,3,h,w)` / `(B,1,h,w)`; poses, E: lists of G `(B,4,4)` /
-    `(B,3,3)`; ok: list of G `(B,)` bool or None. Returns the sums over pairs of the per-pair means, and stats."""
+    `(B,3,3)`; ok: list of G `(B,)` bool or None; the pairs are scale-major, S sources per scale.
+    Returns the sums over pairs of the per-pair means, and stats."""
     G, (B, C, h, w_) = len(srcs), tgt.shape
     cat = lambda xs: torch.cat(xs, 0)
     Kg = K.repeat(G, 1, 1)
@@ -253,7 +270,7 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg):
     m = valid.to(err.dtype)
     # mean over the valid pixels of each image, then over the batch (every image weighs the same, and a batch
     # split across DDP ranks averages to the same loss), summed over the pairs
-    per_pair = lambda x: ((x * m).reshape(G, B, -1).sum(2) / m.reshape(G, B, -1).sum(2).clamp(min=1.0)).mean(1).sum()
+    per_img = lambda x, mk, n: ((x * mk).reshape(n, B, -1).sum(2) / mk.reshape(n, B, -1).sum(2).clamp(min=1.0)).mean(1).sum()
     w, w_sum, w_cnt = None, err.new_zeros(()), err.new_zeros(())
     if cfg.epipolar:
         Eg = cat(E)
@@ -263,17 +280,23 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg):
         if ok[0] is not None: w = torch.where(cat(ok).reshape(G * B, 1, 1, 1), w, torch.ones_like(w))
         if cfg.detach_weight: w = w.detach()
         w_sum, w_cnt = (w.detach() * m).sum(), m.sum()
-    photo = per_pair(err * w if w is not None else err)
     ssim_t = err.new_zeros(())
-    if cfg.ssim:
-        C1, C2 = 0.01 ** 2, 0.03 ** 2
-        mu_x, s_x = (t[None] for t in tgt_stats)
-        flat = lambda z: z.reshape(G * B, C, h, w_)
-        mu_y, s_y = (t.reshape(G, B, C, h, w_) for t in _ssim_stats(flat(warped)))
-        s_xy = _box3(flat(tgt[None] * warped)).reshape(G, B, C, h, w_) - mu_x * mu_y
-        ssim_map = ((2 * mu_x * mu_y + C1) * (2 * s_xy + C2)) / ((mu_x * mu_x + mu_y * mu_y + C1) * (s_x + s_y + C2))
-        d = ((1 - ssim_map) / 2).clamp(0, 1).mean(2).reshape(G * B, 1, h, w_)
-        ssim_t = per_pair(d * w if (w is not None and cfg.epipolar_on_ssim) else d)
+    d = _dssim_map(tgt, tgt_stats, warped, G, B, C, h, w_) if cfg.ssim else None
+    if cfg.min_reprojection:                       # monodepth2: the per-pixel minimum over the S sources of each scale
+        L = G // S
+        e = (err * w if w is not None else err) + (cfg.lambda_ssim * d if d is not None else 0)
+        e = torch.where(valid, e, torch.full_like(e, float("inf"))).reshape(L, S, B, 1, h, w_).min(1).values
+        keep = torch.isfinite(e)
+        if cfg.automask:                           # the unwarped sources, once per scale group (same images)
+            src0 = torch.stack(srcs[:S])            # (S, B, C, h, w)
+            e_id = (tgt[None] - src0).abs().mean(2).reshape(S * B, 1, h, w_)
+            if cfg.ssim: e_id = e_id + cfg.lambda_ssim * _dssim_map(tgt, tgt_stats, src0, S, B, C, h, w_)
+            e_id = e_id.reshape(S, B, 1, h, w_).min(0).values
+            keep = keep & (e < e_id[None])
+        photo = per_img(torch.where(keep, e, torch.zeros_like(e)), keep.to(err.dtype), L)
+        return photo, ssim_t, w_sum, w_cnt, keep.to(err.dtype).mean().detach() * G
+    photo = per_img(err * w if w is not None else err, m, G)
+    if d is not None: ssim_t = per_img(d * w if (w is not None and cfg.epipolar_on_ssim) else d, m, G)
     return photo, ssim_t, w_sum, w_cnt, m.mean().detach() * G
 
 def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: torch.Tensor,
@@ -339,7 +362,7 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
         n_pairs = 0
         for tgt_g, srcs_g, D_g, T_g, E_g, ok_g, K_g in groups:
             stats = _ssim_stats(tgt_g) if cfg.ssim else None
-            p, q, ws, wc, vs = _pair_terms(tgt_g, stats, srcs_g, D_g, T_g, K_g, E_g, ok_g, cfg)
+            p, q, ws, wc, vs = _pair_terms(tgt_g, stats, srcs_g, D_g, T_g, K_g, E_g, ok_g, cfg, S)
             photo, ssim_t, w_sum, w_cnt, v_sum = photo + p, ssim_t + q, w_sum + ws, w_cnt + wc, v_sum + vs
             n_pairs += len(srcs_g)
         for l in range(n_scales):

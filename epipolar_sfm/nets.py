@@ -169,6 +169,7 @@ NET_VARIANTS = {
     "sfmlearner": NetConfig(n_views=1, batch_norm=False, normalize=False, pose_batch_norm=False),
     "three-view": NetConfig(n_views=3),
     "three-view-large": NetConfig(n_views=3, kernel_growth=4),
+    "final+": NetConfig(),
 }
 
 @dataclass(frozen=True)
@@ -179,7 +180,7 @@ class Variant:
     loss: LossConfig
 
 def variant(name: str) -> Variant:
-    "The named variant (`final`, `no-epi`, `single-view`, `first-order`, `sfmlearner`, `three-view`, `three-view-large`)."
+    "The named variant (`final`, `no-epi`, `single-view`, `first-order`, `sfmlearner`, `three-view`, `three-view-large`, `final+`)."
     if name not in NET_VARIANTS:
         raise ValueError(f"variant: expected one of {sorted(NET_VARIANTS)}, got {name!r}")
     return Variant(name, NET_VARIANTS[name], LOSS_VARIANTS[name])
