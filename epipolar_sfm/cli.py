@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 import time
 
+import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['COMMANDS', 'DEMO_STAGES', 'main', 'geometry_selfcheck', 'run_demo', 'cli_demo']
+__all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'error_line', 'main', 'geometry_selfcheck', 'run_demo',
+           'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -21,11 +24,13 @@ COMMANDS = {
     "demo":       ("epipolar_sfm.cli",        "cli_demo",       "run the whole method end to end on built-in data"),
     "synth":      ("epipolar_sfm.synthetic",  "cli_synth",      "render the synthetic driving world (KITTI odometry layout)"),
     "fivepoint":  ("epipolar_sfm.fivepoint",  "cli_fivepoint",  "SIFT + five-point essential matrices for every training pair"),
-    "prepare":    ("epipolar_sfm.data",       "cli_prepare",    "resize KITTI raw / odometry frames and build the five-point cache"),
+    "prepare":    ("epipolar_sfm.data",       "cli_prepare",    "resize KITTI raw / odometry frames (or your own) and build the five-point cache"),
     "train":      ("epipolar_sfm.train",      "cli_train",      "train depth and pose networks (one variant of the paper)"),
+    "predict":    ("epipolar_sfm.train",      "cli_predict",    "depth maps and poses of frames or folders from a checkpoint"),
     "eval-depth": ("epipolar_sfm.eval_depth", "cli_eval_depth", "depth metrics on the Eigen split"),
     "eval-pose":  ("epipolar_sfm.eval_pose",  "cli_eval_pose",  "pose metrics on KITTI odometry sequences"),
     "tables":     ("epipolar_sfm.tables",     "cli_tables",     "regenerate the paper's tables and figures from checkpoints"),
+    "ablation":   ("epipolar_sfm.ablation",   "cli_ablation",   "train and evaluate the paper's ablation variants"),
     "readme":     ("epipolar_sfm.docs",       "cli_readme",     "write README.md from nbs/index.ipynb without Quarto"),
     "docs":       ("epipolar_sfm.docs",       "cli_docs",       "render the notebooks to HTML without Quarto"),
 }
@@ -40,28 +45,103 @@ def _resolve(name: str):
     return getattr(m, fn, None)
 
 def _usage() -> str:
-    lines = ["usage: epipolar-sfm COMMAND [options]   (epipolar-sfm COMMAND --help for its options)", "", "commands:"]
+    lines = ["usage: epipolar-sfm COMMAND [options]   (epipolar-sfm COMMAND --help for its options; --debug: tracebacks)",
+             "", "commands:"]
     for name, (_, _, what) in COMMANDS.items():
-        lines.append(f"  {name:<11} {what}" + ("" if _resolve(name) else "   [not built yet]"))
+        try: state = "" if _resolve(name) else "   [not built yet]"
+        except Exception as e: state = f"   [cannot be imported: {type(e).__name__}: {e}]"
+        lines.append(f"  {name:<11} {what}{state}")
     return "\n".join(lines)
 
+DEBUG_ENV = "EPIPOLAR_SFM_DEBUG"
+INTERRUPTED = "interrupted; finished work is kept, rerun the same command to resume"
+
+def error_line(e: BaseException) -> str:
+    """The one line `epipolar-sfm` prints for a bad-input or environment error: the message of a ValueError,
+    'PATH: reason' for an OSError that names its file (e.g. 'No space left on device'), newlines folded."""
+    if isinstance(e, OSError) and e.filename is not None and e.strerror:
+        where = f"{e.filename} -> {e.filename2}" if e.filename2 is not None else f"{e.filename}"
+        msg = f"{where}: {e.strerror}"
+    else:
+        msg = str(e) or type(e).__name__
+    if isinstance(e, ModuleNotFoundError):
+        msg = f"the Python package {e.name!r} is not installed (pip install {e.name})"
+    return " ".join(msg.split())
+
+def _one_line_usage(parser) -> str:
+    "argparse's usage of `parser` if it fits on one line, else `usage: PROG POSITIONALS [options]`."
+    usage = " ".join(parser.format_usage().split())
+    if len(usage) <= 110: return usage
+    pos = [(a.metavar if isinstance(a.metavar, str) else a.dest) + ("..." if a.nargs in ("+", "*") else "")
+           for a in parser._actions if not a.option_strings]
+    return f"usage: {' '.join([parser.prog, *pos])} [options]   ({parser.prog} --help lists them)"
+
+def _usage_error(self, message):
+    "`ArgumentParser.error` while `main` runs a subcommand: one usage line, one error line, exit status 2."
+    self.exit(2, f"{_one_line_usage(self)}\n{self.prog}: error: {' '.join(str(message).split())}\n")
+
 def main(argv: list[str] | None = None) -> int:
-    "Entry point of `epipolar-sfm`."
+    """Entry point of `epipolar-sfm`. Exit status: 0 ok, 1 failure, 2 usage (unknown command, bad flags), 130 Ctrl-C.
+
+    Bad input and the environment (ValueError, OSError: missing or unwritable paths, a full disk, malformed files,
+    a missing package) are one line `epipolar-sfm CMD: message` on stderr, for every subcommand; warnings too.
+    `--debug` (anywhere) or `EPIPOLAR_SFM_DEBUG=1` adds the traceback. Any other exception is a bug: its
+    traceback is shown as Python shows it."""
+    import os, traceback, warnings
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    if "--debug" in argv:
+        debug = True; argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage()); return 0
     if argv[0] in ("-V", "--version"):
         from epipolar_sfm import __version__
         print(__version__); return 0
     name, rest = argv[0], argv[1:]
+    prog = f"epipolar-sfm {name}"
     if name not in COMMANDS:
-        print(f"epipolar-sfm: unknown command {name!r}\n\n{_usage()}", file=sys.stderr); return 2
-    fn = _resolve(name)
-    if fn is None:
-        print(f"epipolar-sfm {name}: this stage is not built yet (module {COMMANDS[name][0]} is missing).",
-              file=sys.stderr)
+        import difflib
+        near = difflib.get_close_matches(name, COMMANDS, n=1)
+        print(f"epipolar-sfm: unknown command {name!r}" + (f"; did you mean {near[0]!r}?" if near else "")
+              + f" (commands: {', '.join(COMMANDS)}; epipolar-sfm --help says what each does)", file=sys.stderr)
         return 2
-    return int(fn(rest) or 0)
+
+    def say(msg: str): print(f"{prog}: {msg}", file=sys.stderr, flush=True)
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        say(f"warning: {text}" if issubclass(category, UserWarning) else f"{category.__name__}: {text}")
+
+    import argparse
+    plain_error = argparse.ArgumentParser.error
+    with warnings.catch_warnings():
+        if not debug: warnings.showwarning = show_warning
+        argparse.ArgumentParser.error = _usage_error        # every subcommand's flag errors: two short lines
+        try:
+            try: fn = _resolve(name)
+            except ModuleNotFoundError as e:    # the stage's module needs a package that is not installed
+                if (e.name or "").split(".")[0] == "epipolar_sfm": raise
+                if debug: traceback.print_exc()
+                say(error_line(e)); return 1
+            if fn is None:
+                say(f"this stage is not built yet (module {COMMANDS[name][0]} is missing)."); return 2
+            return int(fn(rest) or 0)
+        except KeyboardInterrupt:
+            if debug: traceback.print_exc()
+            say(INTERRUPTED); return 130
+        except (ValueError, OSError) as e:      # FileNotFoundError, PermissionError, a full disk ... are OSErrors
+            if debug: traceback.print_exc()
+            say(error_line(e)); return 1
+        except ModuleNotFoundError as e:        # a missing dependency of the subcommand (not a bug of this package)
+            if (e.name or "").split(".")[0] == "epipolar_sfm": raise
+            if debug: traceback.print_exc()
+            say(error_line(e)); return 1
+        finally:
+            argparse.ArgumentParser.error = plain_error
+
+if __name__ == "__main__" and "__file__" in globals():     # `python -m epipolar_sfm.cli` (not when a notebook runs this)
+    sys.exit(main())
+
 
 # %% ../nbs/10_cli.ipynb #6cc07576
 def geometry_selfcheck(H: int = 128, W: int = 416, verbose: bool = True) -> dict:
@@ -120,88 +200,122 @@ def geometry_selfcheck(H: int = 128, W: int = 416, verbose: bool = True) -> dict
     return out
 
 # %% ../nbs/10_cli.ipynb #d4073df7
-def run_demo(out="runs/demo", n_frames: int = 24, size=(128, 416), steps: int = 30, batch_size: int = 4,
-             workers=None, seed: int = 0, verbose: bool = True) -> dict:
-    "Synthetic world -> five-point cache -> snippets -> a few training steps of the `final` variant; returns the numbers."
-    import json
-    from pathlib import Path
-    import numpy as np
-    from torch.utils.data import DataLoader
-    from epipolar_sfm.core import atomic_write_text, get_device
-    from epipolar_sfm.synthetic import make_synthetic_dataset
-    from epipolar_sfm.data import KittiOdometry, SnippetDataset, build_cache, collate_snippets
-    from epipolar_sfm.geometry import rotation_error, translation_direction_error
-    from epipolar_sfm.nets import depth_passes, variant
+def _time_steps(variant: str, preset, n: int = 4) -> float:
+    "Seconds per training step of `variant` at the preset's size, batch and width, on one thread (median of n)."
+    from epipolar_sfm.nets import variant as get_variant
     from epipolar_sfm.losses import total_loss
+    from epipolar_sfm.train import Nets
+    import dataclasses as dc
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, preset.threads or 1))
+    try:
+        v = get_variant(variant)
+        nets = Nets(*dc.replace(v.net, width=preset.width).build())
+        opt = torch.optim.Adam(nets.parameters(), lr=2e-4)
+        B, (H, W) = preset.batch_size, preset.size
+        g = torch.Generator().manual_seed(0)
+        tgt, srcs = torch.rand(B, 3, H, W, generator=g), torch.rand(B, 2, 3, H, W, generator=g)
+        K = torch.tensor([[0.6 * W, 0, W / 2], [0, 1.9 * H, H / 2], [0, 0, 1.0]]).expand(B, 3, 3).contiguous()
+        E = torch.zeros(B, 2, 3, 3); E[..., 0, 1], E[..., 1, 0] = -1.0, 1.0
+        ts = []
+        for i in range(n + 1):
+            t0 = time.perf_counter()
+            with torch.autocast("cpu", torch.bfloat16):
+                d, p = nets(tgt, srcs)
+            loss, _ = total_loss(tgt, srcs, d, p.float(), K, E, torch.ones(B, 2, dtype=torch.bool), v.loss)
+            opt.zero_grad(); loss.backward(); opt.step()
+            if i: ts.append(time.perf_counter() - t0)
+        return float(np.median(ts))
+    finally:
+        torch.set_num_threads(threads)
+
+DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequences=1, test_frames=30,
+                   width=0.25, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
+
+def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: int = 0, workers=1,
+             verbose: bool = True) -> dict:
+    """The method end to end on built-in data: a synthetic training world and a held-out one, their five-point caches,
+    `final` and `sfmlearner` trained for the same budget, both evaluated on the held-out world beside a constant-depth
+    prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`. Returns the numbers."""
+    import dataclasses as dc
+    from pathlib import Path
+    from epipolar_sfm.ablation import Preset, make_benchmark, job_config, Job, run_jobs, depth_figure
+    from epipolar_sfm.core import atomic_path, atomic_write_text
+    from epipolar_sfm.data import KittiOdometry
+    from epipolar_sfm.eval_depth import evaluate_depth, markdown_table
+    from epipolar_sfm.fivepoint import load_essential_cache
+    from epipolar_sfm.geometry import rotation_error, translation_direction_error
     say = print if verbose else (lambda *a, **k: None)
     out = Path(out)
     t0 = time.time()
-    res = {"size": list(size), "frames": n_frames, "steps": steps}
-    say(f"1. rendering {n_frames} frames of the synthetic street at {size[1]}x{size[0]} into {out / 'synth'}")
-    make_synthetic_dataset(out / "synth", n_sequences=1, n_frames=n_frames, size=tuple(size), seed=seed, progress=verbose)
-    seq = KittiOdometry(out / "synth").sequences[0]
-    say("2. five-point essential matrices from SIFT matches (OpenCV), every (target, source) pair")
-    cache = build_cache(seq, size=tuple(size), workers=workers, progress=verbose)
-    rot, tdir = [], []
-    for (t, s_), r in cache.items():
-        if not r.ok: continue
-        T = np.linalg.inv(seq.poses[s_]) @ seq.poses[t]
-        rot.append(np.degrees(rotation_error(T[:3, :3], r.R))); tdir.append(np.degrees(translation_direction_error(T[:3, 3], r.t)))
-    res.update(pairs=len(cache), pairs_ok=int(cache.ok.sum()), rot_err_deg=float(np.median(rot)) if rot else None,
-               tdir_err_deg=float(np.median(tdir)) if tdir else None)
-    say(f"   {cache.summary()}")
-    if rot: say(f"   against the true poses: median rotation error {res['rot_err_deg']:.3f} deg, "
-                f"translation direction {res['tdir_err_deg']:.2f} deg")
-    say(f"3. snippets with augmentation (scale, crop, flip; K and E updated together)")
-    torch.manual_seed(seed)
-    ds = SnippetDataset([seq], size=tuple(size), augment=True)
-    dl = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate_snippets, drop_last=True)
-    dev = get_device()
-    v = variant("final")
-    depth_net, pose_net = (m.to(dev) for m in v.net.build())
-    opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=2e-4, betas=(0.9, 0.999))
-    amp = dict(device_type=dev.type, dtype=torch.bfloat16, enabled=dev.type in ("cpu", "cuda"))
-    say(f"4. {steps} Adam steps of the 'final' variant on {dev.type} (batch {batch_size}, bf16 autocast)")
-    losses, it, step = [], iter(dl), 0
-    while step < steps:
-        try: b = next(it)
-        except StopIteration: it = iter(dl); continue
-        if b is None: continue
-        b = {k: (x.to(dev) if torch.is_tensor(x) else x) for k, x in b.items()}
-        with torch.autocast(**amp):
-            disps = depth_passes(depth_net, b["tgt"], b["srcs"])
-            poses = pose_net(torch.cat([b["tgt"], *b["srcs"].unbind(1)], 1))
-        loss, terms = total_loss(b["tgt"], b["srcs"], disps, poses.float(), b["K"], b["E"], b["E_ok"], v.loss)
-        opt.zero_grad(set_to_none=True); loss.backward(); opt.step()
-        losses.append(loss.item()); step += 1
-        if verbose and (step == 1 or step % max(1, steps // 5) == 0 or step == steps):
-            say(f"   step {step:3d}  loss {losses[-1]:.4f}  (photometric {float(terms['photo']):.4f}, "
-                f"mean epipolar weight {float(terms['epi_weight']):.4f})")
-    k = max(1, min(5, len(losses) // 4))
-    res.update(loss_first=float(np.mean(losses[:k])), loss_last=float(np.mean(losses[-k:])), seconds=time.time() - t0)
-    say(f"   loss: first {k} steps {res['loss_first']:.4f} -> last {k} steps {res['loss_last']:.4f}")
-    say(f"\ndemo finished in {res['seconds']:.0f} s; numbers in {out / 'demo.json'}")
-    atomic_write_text(out / "demo.json", json.dumps(res, indent=1) + "\n")
+    p = Preset(**DEMO_PRESET, steps=1)
+    if quick: p = dc.replace(p, train_sequences=1, train_frames=10, test_frames=8, width=0.125, batch_size=2, val_max=2)
+    say(f"1. rendering the synthetic street at {p.size[1]}x{p.size[0]}: a training world ({p.train_sequences} x "
+        f"{p.train_frames} frames) and a held-out one ({p.test_sequences} x {p.test_frames}), with moving cars")
+    say("2. five-point essential matrices from SIFT matches (OpenCV), for every (target, source) pair")
+    train_root, test_root = make_benchmark(out / "data", p, seed, workers=workers, progress=verbose)
+    rot, tdir, n_ok, n_all = [], [], 0, 0
+    for seq in KittiOdometry(train_root).sequences:
+        c = load_essential_cache(seq.cache_path(tuple(p.size)))
+        n_all += len(c); n_ok += int(c.ok.sum())
+        for (t, s_), r in c.items():
+            if not r.ok: continue
+            T = np.linalg.inv(seq.poses[s_]) @ seq.poses[t]
+            rot.append(np.degrees(rotation_error(T[:3, :3], r.R))); tdir.append(np.degrees(translation_direction_error(T[:3, 3], r.t)))
+    res = dict(pairs=n_all, pairs_ok=n_ok, rot_err_deg=float(np.median(rot)), tdir_err_deg=float(np.median(tdir)))
+    say(f"   {n_ok}/{n_all} pairs estimated; against the true poses: median rotation error {res['rot_err_deg']:.3f} deg, "
+        f"translation direction {res['tdir_err_deg']:.2f} deg")
+    if quick: steps = 3
+    else:
+        spent = time.time() - t0
+        per_step = _time_steps("final", p)
+        budget = max(60.0, minutes * 60 - spent - 60)          # leave a minute for the evaluation and the figure
+        steps = max(50, int(budget / per_step / 1.15) // 25 * 25)
+        say(f"   (one 'final' step takes {per_step:.2f} s on one core: {steps} steps fit the {minutes:g}-minute budget)")
+    p = dc.replace(p, steps=steps)
+    cfgs = [job_config(Job(v, v, (), seed), p, train_root, test_root, out / "runs") for v in ("final", "sfmlearner")]
+    say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
+        f"(batch {p.batch_size}, width {p.width}, bf16 on CPU); logs in {out / 'runs'}")
+    status = run_jobs(cfgs, p.parallel, p.threads, progress=verbose)
+    failed = [k for k, v in status.items() if v]
+    if failed: raise RuntimeError(f"training failed for {failed}; see train.out in those folders")
+    say(f"4. evaluating both on the held-out world (depth after per-image median scaling, as the paper does)")
+    rows, evals = [], {}
+    for name, c in zip(("final", "sfmlearner"), cfgs):
+        e = evaluate_depth(Path(c.out) / "checkpoints" / "last.pt", test_root, extra_caps=(), keep_per_image=False)
+        evals[name] = e
+        mv = e["subsets"].get("moving", {}).get("model", {}).get("abs_rel")
+        rows.append(dict(method=name, **{k: round(v, 4) for k, v in e["model"].items()}, abs_rel_moving=None if mv is None else round(mv, 4)))
+    const = evals["final"]["constant"]
+    mvc = evals["final"]["subsets"].get("moving", {}).get("constant", {}).get("abs_rel")
+    rows.append(dict(method="constant depth", **{k: round(v, 4) for k, v in const.items()}, abs_rel_moving=None if mvc is None else round(mvc, 4)))
+    import pandas as pd
+    df = pd.DataFrame(rows)
+    with atomic_path(out / "depth_table.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
+    md = (f"Held-out synthetic world, {p.size[1]}x{p.size[0]}, {steps} steps of batch {p.batch_size} per method "
+          f"(width {p.width}); Abs Rel etc. after per-image median scaling; `abs_rel_moving`: moving-car pixels only.\n\n"
+          + markdown_table(df.to_dict("records")) + "\n")
+    atomic_write_text(out / "depth_table.md", md)
+    fig = depth_figure({"sfmlearner": cfgs[1].out, "final": cfgs[0].out}, test_root, out / "depth_maps.png",
+                       frames=tuple(np.linspace(2, p.test_frames - 3, 3).round().astype(int)))
+    res.update(steps=steps, table=rows, seconds=time.time() - t0, depth_table=str(out / "depth_table.md"), figure=str(fig))
+    say("\n" + md)
+    say(f"demo finished in {res['seconds'] / 60:.1f} min: {out / 'depth_table.md'}, {out / 'depth_table.csv'}, {fig}")
+    atomic_write_text(out / "demo.json", json.dumps({k: v for k, v in res.items()}, indent=1, default=str) + "\n")
     return res
 
-# %% ../nbs/10_cli.ipynb #3551ccf6
-DEMO_STAGES = ["train", "eval-depth", "eval-pose", "tables"]
-
 def cli_demo(argv: list[str] | None = None) -> int:
-    "Run the method end to end on the built-in synthetic world (and the geometry self-check first)."
+    "Run the method end to end on the built-in synthetic world (the geometry self-check first)."
     p = argparse.ArgumentParser(prog="epipolar-sfm demo", description=cli_demo.__doc__)
-    p.add_argument("--out", default="runs/demo", help="folder for the demo's data and results")
-    p.add_argument("--frames", type=int, default=24, help="synthetic frames to render")
-    p.add_argument("--steps", type=int, default=30, help="training steps")
-    p.add_argument("--size", type=int, nargs=2, default=[128, 416], metavar=("H", "W"))
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--workers", type=int, default=None, help="processes for the five-point cache (default: all cores)")
-    p.add_argument("--quick", action="store_true", help="a tiny run (8 frames at 208x64, 6 steps) to check the install")
+    p.add_argument("--out", default="runs/demo", help="folder for the demo's data, runs and results")
+    p.add_argument("--minutes", type=float, default=10.0, help="the whole demo's time budget on this machine (about)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of training")
+    p.add_argument("--workers", type=int, default=1, help="processes for rendering and the five-point cache")
+    p.add_argument("--quick", action="store_true", help="a tiny run (about a minute) to check the install")
     a = p.parse_args(argv)
-    if a.quick: a.frames, a.steps, a.size, a.batch_size = 8, 6, [64, 208], 2
+    if a.minutes <= 0: p.error("--minutes: expected a positive number")
     res = geometry_selfcheck(verbose=True)
     print()
-    run_demo(a.out, a.frames, tuple(a.size), a.steps, a.batch_size, a.workers)
-    missing = [s for s in DEMO_STAGES if _resolve(s) is None]
-    if missing: print("not built yet (the demo will run them once they exist): " + ", ".join(missing))
+    run_demo(a.out, a.minutes, a.quick, a.seed, a.workers)
     return 0 if res["ok"] else 1
+

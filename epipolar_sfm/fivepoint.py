@@ -6,12 +6,15 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import hashlib
+import importlib
 import json
 import multiprocessing as mp
 import os
 import shutil
+import signal
 import sys
 import time
 import warnings
@@ -27,15 +30,15 @@ import numpy as np
 import torch
 
 from .core import atomic_path
-from .kitti import odometry_camera, read_frame
+from .kitti import image_size as image_size_of, make_dir, odometry_camera, read_frame, writing
 from .geometry import resize_intrinsics
 from .epipolar import essential_from_pose
 
 # %% auto #0
 __all__ = ['METHODS', 'CACHE_VERSION', 'to_gray_u8', 'Features', 'detect_features', 'match_features', 'FivePointResult',
            'essential_from_matches', 'estimate_essential', 'snippet_pairs', 'build_essential_cache', 'EssentialCache',
-           'load_essential_cache', 'odometry_intrinsics', 'odometry_frames', 'default_cache_path',
-           'build_odometry_cache', 'cli_fivepoint']
+           'UnreadableCacheError', 'load_essential_cache', 'stop_if_reimported', 'start_workers', 'stop_workers',
+           'odometry_intrinsics', 'odometry_frames', 'default_cache_path', 'build_odometry_cache', 'cli_fivepoint']
 
 # %% ../nbs/02_fivepoint.ipynb #f40c5335
 def _check_K(K, name: str = "K") -> np.ndarray:
@@ -289,7 +292,8 @@ def _run_chunk(job: dict) -> dict:
     return dict(path=str(job["path"]), n=n, n_ok=int(out["ok"].sum()))
 
 def _write_npz(path, arrays: dict):
-    with atomic_path(path, suffix=".npz") as tmp:
+    "Write `arrays` to `path` atomically; an OSError (a full disk) names `path` and leaves nothing under it."
+    with writing(path), atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f: np.savez(f, **arrays)
 
 # %% ../nbs/02_fivepoint.ipynb #328efa47
@@ -307,20 +311,43 @@ def _covers(cache, cfg: dict, frames, pairs) -> bool:
     if not all(p in cache.index for p in pairs): return False
     return all(cache.frame_path(i) == Path(f).resolve() for i, f in enumerate(frames))
 
+def _config_diff(old: dict, new: dict, limit: int = 4) -> str:
+    "The settings that differ between two cache configurations, as 'key: old -> new' (at most `limit`)."
+    new = json.loads(json.dumps(new))
+    flat = lambda c: {**{k: v for k, v in c.items() if k not in ("est", "frames", "pairs")},
+                      **{f"est.{k}": v for k, v in (c.get("est") or {}).items()}}
+    a, b = flat(old), flat(new)
+    diff = [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    if not diff: diff = ["other frames or pairs"]
+    return "; ".join(diff[:limit]) + ("; ..." if len(diff) > limit else "")
+
 def _read_parts(parts: Path) -> dict:
-    "Results of finished chunks: {(a, b): (ok, R, t, inliers, n_matches, reason)}; unreadable chunks are deleted."
-    done = {}
+    """Results of finished chunks: {(a, b): (ok, R, t, inliers, n_matches, reason)}. A chunk file that cannot be
+    read (cut short by a full disk or a copy, corrupt) is deleted with one warning: its pairs are computed again."""
+    done, bad = {}, []
     for p in sorted(parts.glob("chunk_*.npz")):
         try:
             with np.load(p, allow_pickle=False) as z:
                 arr = {k: z[k] for k in ("units", "ok", "R", "t", "inliers", "n_matches", "reason")}
-        except Exception:                                   # cannot happen with atomic writes; be safe anyway
+            units = arr["units"].reshape(-1, 2).tolist()
+            if not all(len(arr[k]) == len(units) for k in ("ok", "R", "t", "inliers", "n_matches", "reason")):
+                raise ValueError("arrays of different lengths")
+        except Exception as e:                              # zipfile.BadZipFile, EOFError, KeyError, ValueError ...
+            bad.append(f"{p.name} ({type(e).__name__}: {' '.join(str(e).split())[:80]})")
             with contextlib.suppress(OSError): p.unlink()
             continue
-        for k, (a, b) in enumerate(arr["units"].tolist()):
+        for k, (a, b) in enumerate(units):
             done[(a, b)] = (bool(arr["ok"][k]), arr["R"][k], arr["t"][k], int(arr["inliers"][k]),
                             int(arr["n_matches"][k]), str(arr["reason"][k]))
+    if bad:
+        warnings.warn(f"{parts}: {len(bad)} unreadable chunk file(s) removed, their pairs are computed again: "
+                      + ", ".join(bad[:3]) + (" ..." if len(bad) > 3 else ""))
     return done
+
+def _remove_stale_temporaries(folder: Path, pattern: str):
+    "Delete the hidden temporary files (`core.atomic_path`) that a killed process left in `folder`."
+    for p in folder.glob(pattern):
+        with contextlib.suppress(OSError): p.unlink()
 
 def _default_workers(): return max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 32))
 
@@ -336,7 +363,15 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     `size=(H, W)` resizes every frame first (None: original resolution); thresholds are in pixels of that size.
     `workers` processes (default: all cores; 0 = run in this process). Resumable: a killed run, rerun with
     the same arguments, computes only what is missing. Returns the `EssentialCache` (its `stats` say what was
-    computed now)."""
+    computed now).
+
+    Robust to what long runs meet: a cache file that cannot be read (truncated, corrupt, another format version)
+    is rebuilt with a warning; one built with other settings is kept (ValueError saying what differs) unless
+    `overwrite` (the `--overwrite` flag of `prepare` and `fivepoint`); an unreadable frame fails only its pairs
+    (one warning); worker processes that cannot start (see `start_workers`) make it work in this process;
+    Ctrl-C keeps every finished chunk (rerun to resume); a write that fails (full disk) raises an OSError naming
+    the file and leaves no partial file under that name."""
+    stop_if_reimported()
     t_start = time.time()
     frames = [Path(f) for f in frames]
     if len(frames) == 0: raise ValueError("frames: expected a non-empty list of image paths")
@@ -358,8 +393,7 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     # the size the intrinsics belong to: that of the first readable frame
     image_size = None
     for f in frames[: min(len(frames), 16)]:
-        g = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-        if g is not None: image_size = tuple(g.shape); break
+        with contextlib.suppress(OSError, ValueError, cv2.error): image_size = tuple(image_size_of(f)); break
     if image_size is None: raise ValueError(f"frames: none of the first frames can be read as an image, e.g. {frames[0]}")
     Kw = _scaled_K(K, image_size, size)
     est = dict(ratio=float(ratio), mutual=bool(mutual), method=method, threshold=float(threshold), prob=float(prob),
@@ -369,13 +403,16 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     cfg, chash = _config(frames, K, pairs, size, image_size, est, symmetric)
 
     if out_path.exists() and not overwrite:
-        with contextlib.suppress(Exception):
-            cache = load_essential_cache(out_path)
+        try: cache = load_essential_cache(out_path)
+        except UnreadableCacheError as e:
+            warnings.warn(f"{out_path}: unreadable five-point cache ({e.why}); building it again")
+        else:
             if cache.config_hash == chash or _covers(cache, cfg, frames, pairs):
                 cache.stats = dict(n_pairs=len(pairs), n_computed=0, n_resumed=len(pairs), seconds=time.time() - t_start)
                 return cache
-        raise ValueError(f"out_path: {out_path} exists and was built with other settings (or is unreadable); "
-                         "pass overwrite=True to replace it")
+            raise ValueError(f"{out_path}: exists and was built with other settings ({_config_diff(cache.config, cfg)}); "
+                             "rerun with --overwrite to replace it (overwrite=True from Python), or use another "
+                             "output folder")
 
     # work units: unordered pairs when symmetric, else the ordered pairs themselves
     units = sorted({(min(a, b), max(a, b)) for a, b in pairs}) if symmetric else sorted(set(pairs))
@@ -386,10 +423,11 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
         if old != chash:
             warnings.warn(f"{parts}: parts of another configuration; starting afresh")
             shutil.rmtree(parts)
-    parts.mkdir(parents=True, exist_ok=True)
+    make_dir(parts, "folder of finished chunks")
+    _remove_stale_temporaries(parts, ".chunk_*")
     if not (parts / "config.json").exists():
         from epipolar_sfm.core import atomic_write_text
-        atomic_write_text(parts / "config.json", json.dumps(dict(config_hash=chash, config=cfg)))
+        with writing(parts / "config.json"): atomic_write_text(parts / "config.json", json.dumps(dict(config_hash=chash, config=cfg)))
     done = _read_parts(parts)
     n_resumed_units = sum(u in done for u in units)
     todo = [u for u in units if u not in done]
@@ -416,20 +454,26 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     n_crashed = 0
     stack = contextlib.ExitStack()
     try:
-        if workers == 0:
+        first_pool = None
+        if workers > 0 and queue:
+            ctx, run_chunk, init = _pool_context(mp_context)
+            stack.enter_context(_single_threaded_children())
+            first_pool = start_workers(min(workers, len(queue)), ctx, init, what=f"five-point cache {out_path.name}")
+            if first_pool is None: workers = 0                  # warned once: work in this process
+        if workers == 0 or not queue:
             for job in queue:
                 r = _run_chunk(job)
                 if bar: bar.update(round(r["n"] * per_unit))
         else:
-            ctx, run_chunk, init = _pool_context(mp_context)
-            stack.enter_context(_single_threaded_children())
             n_done_now = 0
 
-            def run_round(jobs, n_workers):
+            def run_round(jobs, n_workers, pool=None):
                 "Run jobs in one pool; return the jobs whose worker died and those that raised."
                 nonlocal n_done_now
                 died, raised = [], []
-                with ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)), mp_context=ctx, initializer=init) as pool:
+                pool = pool or ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)), mp_context=ctx,
+                                                   initializer=_by_module("_worker_start"), initargs=(init,))
+                try:
                     futs = {pool.submit(run_chunk, job): job for job in jobs}
                     for fu in _as_done(futs):
                         try:
@@ -437,7 +481,13 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                             n_done_now += 1
                             if bar: bar.update(round(r["n"] * per_unit))
                         except BrokenProcessPool: died.append(futs[fu])
+                        except OSError: raise                   # a write failed (full disk): stop, name the file
                         except Exception as e: raised.append((futs[fu], e))
+                except BaseException:                           # Ctrl-C or a failed write: stop the workers now
+                    stop_workers(pool)
+                    _remove_stale_temporaries(parts, ".chunk_*")
+                    raise
+                pool.shutdown(wait=True)
                 return died, raised
 
             def record_crash(job):
@@ -448,11 +498,11 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                                              inliers=np.zeros(1, np.int32), n_matches=np.zeros(1, np.int32),
                                              reason=np.array(["worker crashed: the process died on this pair twice"])))
 
-            # Round 1: everything, in parallel. A worker that dies takes the pool's unfinished chunks with it, so
-            # those are rerun one at a time in a pool of their own ("isolated"): first whole, then pair by pair;
-            # a pair that kills its isolated worker twice is recorded as failed. If no chunk at all has finished,
-            # the workers cannot start (e.g. a script without `if __name__ == "__main__":`): stop, keep the parts.
-            died, raised = run_round(queue, workers)
+            # Round 1: everything, in parallel, in the pool that `start_workers` checked. A worker that dies takes
+            # the pool's unfinished chunks with it, so those are rerun one at a time in a pool of their own
+            # ("isolated"): first whole, then pair by pair; a pair that kills its isolated worker twice is recorded
+            # as failed. If the workers start but no chunk at all ever finishes, stop and keep the parts.
+            died, raised = run_round(queue, workers, first_pool)
             isolated = [make_job(j["units"], 1) for j in died + [j for j, _ in raised]]
             while isolated:
                 job = isolated.pop(0)
@@ -463,9 +513,8 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                 if n_done_now == 0 and not job.get("deferred") and isolated:
                     job["deferred"] = True; isolated.append(job); continue      # judge it after the others
                 if n_done_now == 0:
-                    raise RuntimeError("the five-point worker processes die before finishing any work; when calling "
-                                       "build_essential_cache from a script, guard it with `if __name__ == '__main__':` "
-                                       "(see the workers' errors above); finished chunks are kept")
+                    raise RuntimeError("the five-point worker processes started but die on every chunk (see their "
+                                       "errors above); finished chunks are kept; --workers 0 runs in this process")
                 if len(job["units"]) > 1: isolated += [make_job([u], 2) for u in job["units"]]
                 elif job["attempt"] < 2: isolated.append(make_job(job["units"], 2))
                 else: record_crash(job)
@@ -493,6 +542,10 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
         E[arr["ok"]] = essential_from_pose(T).numpy()
     root = out_path.resolve().parent
     names = [os.path.relpath(Path(f).resolve(), root) for f in frames]
+    bad = sorted({r.split(": ", 1)[1] for r, u in zip(reasons, pairs) if r.startswith("bad frame: ")})
+    if bad:
+        warnings.warn(f"{out_path.name}: {len(bad)} frame(s) could not be read and their pairs are marked failed: "
+                      + "; ".join(bad[:3]) + ("; ..." if len(bad) > 3 else ""))
     _write_npz(out_path, dict(arr, E=E, reason=np.array(reasons, dtype=str), format_version=np.int64(CACHE_VERSION),
                               frames=np.array(names, dtype=str), K=K, image_size=np.array(image_size, np.int64),
                               size=np.array(size if size is not None else (-1, -1), np.int64),
@@ -587,20 +640,105 @@ class EssentialCache(Mapping):
 
     def __repr__(self): return f"EssentialCache({self.summary()})"
 
+class UnreadableCacheError(ValueError):
+    "A file that is not a usable cache: cut short, corrupt (zip CRC), not a cache, or of another format version."
+    def __init__(self, path, why: str):
+        self.path, self.why = Path(path), why
+        super().__init__(f"{path}: {why}; build it again (`epipolar-sfm prepare` / `fivepoint` rebuild it)")
+
 def load_essential_cache(path) -> EssentialCache:
-    "Read a cache written by `build_essential_cache`; ValueError if the file is missing, not a cache, or of another version."
+    """Read a cache written by `build_essential_cache`. ValueError if the file is missing; `UnreadableCacheError`
+    (a ValueError) if it is truncated or corrupt (the zip's CRC is checked: every array is read), not a cache,
+    lacks arrays, or is of another format version."""
     path = Path(path)
     if not path.is_file(): raise ValueError(f"path: no essential-matrix cache at {path}")
     try:
         with np.load(path, allow_pickle=False) as z: arrays = {k: z[k] for k in z.files}
-    except Exception as e: raise ValueError(f"path: {path} is not a readable .npz cache ({type(e).__name__}: {e})")
-    if "format_version" not in arrays: raise ValueError(f"path: {path} is not an essential-matrix cache (no format_version)")
-    v = int(arrays["format_version"])
+    except Exception as e:                  # zipfile.BadZipFile (bad CRC, cut short), EOFError, ValueError, OSError
+        raise UnreadableCacheError(path, f"not a readable .npz file: {type(e).__name__}: {' '.join(str(e).split())[:120]}") from None
+    if "format_version" not in arrays: raise UnreadableCacheError(path, "not an essential-matrix cache (no format_version)")
+    try: v = int(arrays["format_version"])
+    except (TypeError, ValueError): raise UnreadableCacheError(path, "not an essential-matrix cache (bad format_version)") from None
     if v != CACHE_VERSION:
-        raise ValueError(f"path: {path} has cache format_version {v}, this code reads version {CACHE_VERSION}; rebuild it")
+        raise UnreadableCacheError(path, f"cache format_version {v}, this code reads version {CACHE_VERSION}")
     missing = [k for k in _CACHE_KEYS if k not in arrays]
-    if missing: raise ValueError(f"path: {path} lacks the arrays {missing}")
-    return EssentialCache(path, arrays)
+    if missing: raise UnreadableCacheError(path, f"lacks the arrays {missing}")
+    try: return EssentialCache(path, arrays)
+    except Exception as e: raise UnreadableCacheError(path, f"malformed arrays ({type(e).__name__}: {e})") from None
+
+# %% ../nbs/02_fivepoint.ipynb #e0ce7248
+_NO_WORKERS: dict = {}          # start method -> why worker processes cannot start in this process (found once)
+
+def stop_if_reimported():
+    """Call first in a function that starts worker processes. In a `spawn`/`forkserver` worker that is still
+    importing the main script (which calls the function at import time: no `if __name__ == "__main__":` guard),
+    end that worker quietly instead of letting it fail with a traceback; its parent warns once and goes on."""
+    if getattr(mp.current_process(), "_inheriting", False): raise SystemExit(1)
+
+def _by_module(name: str):
+    "A worker-side function by its module path, so that workers can import it even when called from a notebook."
+    return getattr(importlib.import_module("epipolar_sfm.fivepoint"), name)
+
+def _worker_start(init=None):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)        # Ctrl-C is the parent's to handle, once
+    if init is not None: init()
+
+def _probe() -> int: return os.getpid()
+
+def _unguarded_script(method: str) -> str | None:
+    "The main script if it has no top-level `if __name__ == '__main__':` (what makes spawned workers die), else None."
+    if method == "fork": return None
+    script = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not script: return None
+    try: tree = ast.parse(Path(script).read_text())
+    except (OSError, SyntaxError, ValueError): return script
+    for node in tree.body:
+        if isinstance(node, ast.If):
+            test = ast.unparse(node.test)
+            if "__name__" in test and "__main__" in test: return None
+    return script
+
+def _caller_level() -> int:
+    "The `stacklevel` of `warnings.warn` that points at the first caller outside this package (the user's line)."
+    pkg = os.path.dirname(importlib.import_module("epipolar_sfm").__file__)
+    f, level = sys._getframe(1), 1
+    while f.f_back is not None and f.f_code.co_filename.startswith(pkg): f, level = f.f_back, level + 1
+    return level
+
+def start_workers(n: int, ctx, initializer=None, what: str = "worker processes", timeout: float = 300.0):
+    """A `ProcessPoolExecutor` of `n` workers of context `ctx` (each runs `initializer` first and ignores Ctrl-C),
+    checked with a first trivial task. Where workers cannot start (a script without the main guard, a sandbox
+    that forbids processes, no shared memory for semaphores) it returns None after ONE warning that says why
+    and how to fix it; the caller then works in its own process. The verdict is kept for this process."""
+    method = ctx.get_start_method()
+    if method in _NO_WORKERS: return None
+    pool = None
+    try:
+        pool = ProcessPoolExecutor(int(n), mp_context=ctx, initializer=_by_module("_worker_start"), initargs=(initializer,))
+        pool.submit(_by_module("_probe")).result(timeout=timeout)
+        return pool
+    except Exception as e:
+        if pool is not None: stop_workers(pool)
+        script = _unguarded_script(method) if isinstance(e, BrokenProcessPool) else None
+        if script:
+            why = (f"each '{method}' worker imports {script} again, and the script calls this at import time; put "
+                   "that code under `if __name__ == \"__main__\":`")
+        else:
+            why = f"{type(e).__name__}: {' '.join(str(e).split())[:200]}"
+        _NO_WORKERS[method] = why
+        warnings.warn(f"{what}: worker processes cannot start ({why}); working in this process instead, which is "
+                      "slower (workers=0, or --workers 0 on the command line, skips the attempt)", stacklevel=_caller_level())
+        return None
+    except BaseException:                                # Ctrl-C while starting
+        if pool is not None: stop_workers(pool)
+        raise
+
+def stop_workers(pool):
+    "Stop a pool now (Ctrl-C, a failed write): cancel the queued tasks and terminate the running workers."
+    for p in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception): p.terminate()
+    with contextlib.suppress(Exception): pool.shutdown(wait=True, cancel_futures=True)
+
 
 # %% ../nbs/02_fivepoint.ipynb #fd9be0d0
 def odometry_intrinsics(seq_dir, camera: str = "image_0") -> np.ndarray:
@@ -611,7 +749,7 @@ def odometry_frames(seq_dir, camera: str | None = None):
     "Sorted frame paths and intrinsics `(3, 3)` of a KITTI odometry sequence (camera None: image_2 if present, else image_0)."
     seq_dir = Path(seq_dir)
     if camera is None: camera = "image_2" if (seq_dir / "image_2").is_dir() else "image_0"
-    frames = sorted((seq_dir / camera).glob("*.png"))
+    frames = sorted(f for f in (seq_dir / camera).glob("*.png") if not f.name.startswith("."))
     if not frames: raise ValueError(f"seq_dir: no {camera}/*.png frames in {seq_dir}")
     return frames, odometry_intrinsics(seq_dir, camera), camera
 
@@ -639,26 +777,34 @@ def _find_sequences(data: Path, names=None) -> list:
 
 def cli_fivepoint(argv: list[str] | None = None) -> int:
     "Build the five-point essential-matrix cache of every KITTI odometry sequence under DATA."
-    p = argparse.ArgumentParser(prog="epipolar-sfm fivepoint", description=cli_fivepoint.__doc__)
+    p = argparse.ArgumentParser(prog="epipolar-sfm fivepoint", description=cli_fivepoint.__doc__,
+                                usage="%(prog)s DATA [--sequences NN ...] [--size H W | --full] [--workers N] [--overwrite] [options]")
     p.add_argument("data", help="KITTI odometry root (with sequences/NN) or one sequence folder")
     p.add_argument("--sequences", nargs="*", help="only these sequences (e.g. 00 01)")
-    p.add_argument("--camera", default=None, help="image_0..image_3 (default: image_2 if present, else image_0)")
+    p.add_argument("--camera", default=None, choices=["image_0", "image_1", "image_2", "image_3"],
+                   help="default: image_2 if present, else image_0")
     p.add_argument("--size", nargs=2, type=int, default=[128, 416], metavar=("H", "W"), help="resize frames to H W first")
     p.add_argument("--full", action="store_true", help="use the original resolution instead of --size")
     p.add_argument("--offsets", nargs="+", type=int, default=[-1, 1], help="source offsets of each target")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores; 0: this process)")
     p.add_argument("--out-dir", default=None, help="write caches to OUT_DIR/<seq>/ instead of the sequence folders")
     p.add_argument("--method", default="magsac", choices=sorted(METHODS))
     p.add_argument("--threshold", type=float, default=0.5, help="Sampson threshold in pixels of the matched images")
     p.add_argument("--overwrite", action="store_true", help="replace caches built with other settings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    if 0 in args.offsets: p.error(f"--offsets: expected non-zero offsets, got {args.offsets}")
+    if min(args.size) < 8: p.error(f"--size: expected H W of at least 8 pixels each, got {args.size}")
+    if args.workers is not None and args.workers < 0: p.error(f"--workers: expected 0 or more, got {args.workers}")
+    if not args.threshold > 0: p.error(f"--threshold: expected a positive number of pixels, got {args.threshold}")
     data = Path(args.data)
     if not data.is_dir():
-        print(f"error: DATA: no folder {data}", file=sys.stderr); return 2
+        raise FileNotFoundError(f"{data}: no such folder (DATA: a KITTI odometry root holding sequences/NN/, or one sequence folder)")
     seqs = _find_sequences(data, args.sequences)
     if not seqs:
-        print(f"error: DATA: no KITTI odometry sequence (a folder with calib.txt) in {data}", file=sys.stderr); return 2
+        which = f" named {' '.join(args.sequences)}" if args.sequences else ""
+        raise ValueError(f"{data}: no KITTI odometry sequence{which} here (expected sequences/NN/ folders with calib.txt)")
+    if args.out_dir: make_dir(args.out_dir, "output folder (--out-dir)")
     size = None if args.full else tuple(args.size)
     rc = 0
     for seq in seqs:
@@ -666,9 +812,10 @@ def cli_fivepoint(argv: list[str] | None = None) -> int:
             c = build_odometry_cache(seq, args.camera, args.offsets, size, out_dir=args.out_dir, workers=args.workers,
                                      overwrite=args.overwrite, progress=not args.quiet, method=args.method,
                                      threshold=args.threshold)
-        except ValueError as e:
-            print(f"error: {seq.name}: {e}", file=sys.stderr); rc = 2; continue
+        except ValueError as e:                 # one bad sequence never stops the others; a failed write does
+            print(f"epipolar-sfm fivepoint: {seq.name}: {e}", file=sys.stderr); rc = 1; continue
         st = c.stats
         rate = f", {st['n_computed'] / st['seconds']:.1f} pairs/s" if st.get("n_computed") else ""
         print(f"{seq.name}: {c.summary()} ({st.get('n_computed', 0)} computed, {st.get('n_resumed', 0)} reused{rate}) -> {c.path}")
     return rc
+

@@ -5,18 +5,49 @@
 # %% ../nbs/00_kitti.ipynb #e1c18755
 from __future__ import annotations
 
+import contextlib
 import re
+import struct
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .core import atomic_path, atomic_write_text
+from .core import atomic_path, atomic_write_bytes, atomic_write_text
 
 # %% auto #0
-__all__ = ['ODOMETRY_CAMERAS', 'read_calib_file', 'write_calib_file', 'read_odometry_calib', 'odometry_camera', 'read_raw_calib',
-           'velo_to_image_matrix', 'read_poses', 'write_poses', 'relative_pose', 'load_velodyne', 'velodyne_depth_map',
-           'write_depth_png', 'read_depth_png', 'read_image', 'read_frames', 'read_frame', 'image_size']
+__all__ = ['ODOMETRY_CAMERAS', 'writing', 'make_dir', 'read_calib_file', 'write_calib_file', 'read_odometry_calib',
+           'odometry_camera', 'read_raw_calib', 'velo_to_image_matrix', 'read_poses', 'write_poses', 'relative_pose',
+           'load_velodyne', 'velodyne_depth_map', 'write_depth_png', 'read_depth_png', 'read_image', 'read_frames',
+           'read_frame', 'image_header_size', 'image_size']
+
+# %% ../nbs/00_kitti.ipynb #344288f6
+@contextlib.contextmanager
+def writing(path, what: str = "write"):
+    """Re-raise an `OSError` of the block (a full disk, a read-only or missing folder) as one that names `path`,
+    the file being written: `OSError(errno, "cannot write (No space left on device)", path)`, same errno and
+    subclass. Writes inside stay atomic (`core.atomic_path`), so nothing is left under `path`."""
+    try:
+        yield
+    except OSError as e:
+        if getattr(e, "names_target", False): raise           # an inner `writing` already named its file
+        err = OSError(e.errno, f"cannot {what} ({e.strerror or e})", str(path))
+        err.names_target = True
+        raise err from e
+
+def make_dir(path, what: str = "output folder") -> Path:
+    "Create the folder `path` (and its parents); an `OSError` that says which folder and why (e.g. a parent is a file)."
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+        why = f"{blocker} is a file, not a folder" if blocker is not None else (e.strerror or str(e))
+        err = OSError(e.errno, f"cannot create the {what} ({why})", str(path))
+        err.names_target = True
+        raise err from None
+    return path
+
 
 # %% ../nbs/00_kitti.ipynb #678003de
 def read_calib_file(path) -> dict:
@@ -25,7 +56,7 @@ def read_calib_file(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: calibration file not found (expected KITTI 'key: numbers' lines)")
     out = {}
-    for i, line in enumerate(path.read_text().splitlines(), 1):
+    for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):    # binary junk: 'key: numbers' error
         if not line.strip(): continue
         if ":" not in line:
             raise ValueError(f"{path}, line {i}: expected 'key: numbers', got {line[:60]!r}")
@@ -42,7 +73,7 @@ def _get(calib: dict, key: str, n: int, path) -> np.ndarray:
 def write_calib_file(path, entries: dict) -> Path:
     "Write `{key: array}` in KITTI's format (`key: %.12e ...`, as the odometry calib.txt), atomically."
     lines = [f"{k}: " + " ".join(f"{float(x):.12e}" for x in np.asarray(v).ravel()) for k, v in entries.items()]
-    return atomic_write_text(path, "\n".join(lines) + "\n")
+    with writing(path): return atomic_write_text(path, "\n".join(lines) + "\n")
 
 # %% ../nbs/00_kitti.ipynb #6560eb9e
 ODOMETRY_CAMERAS = {"image_0": "P0", "image_1": "P1", "image_2": "P2", "image_3": "P3"}
@@ -110,7 +141,7 @@ def write_poses(path, poses, digits: int = 9) -> Path:
     if poses.ndim != 3 or poses.shape[1:] not in ((4, 4), (3, 4)):
         raise ValueError(f"poses: expected shape (N, 4, 4) or (N, 3, 4), got {poses.shape}")
     text = "\n".join(" ".join(f"{x:.{digits}e}" for x in P[:3].ravel()) for P in poses) + "\n"
-    return atomic_write_text(path, text)
+    with writing(path): return atomic_write_text(path, text)
 
 def relative_pose(poses: np.ndarray, t: int, s: int) -> np.ndarray:
     "T_{t->s} = inv(P_s) @ P_t (4x4) from camera-to-world poses: maps target-camera points into the source camera."
@@ -155,24 +186,37 @@ def write_depth_png(path, depth: np.ndarray) -> Path:
     if depth.ndim != 2: raise ValueError(f"depth: expected shape (H, W), got {depth.shape}")
     d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
     q = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
-    with atomic_path(path, suffix=".png") as tmp:
-        if not cv2.imwrite(str(tmp), q): raise OSError(f"{path}: could not write the depth PNG")
+    ok, png = cv2.imencode(".png", q)
+    if not ok: raise ValueError(f"depth: OpenCV could not encode a {q.shape} uint16 PNG")
+    with writing(path): atomic_write_bytes(path, png.tobytes())     # OSError (a full disk) names `path`
     return Path(path)
+
+def _truncated(data: bytes) -> str:
+    "Why a PNG or JPEG file's bytes are cut short ('' if they look whole): a copy that stopped, a full disk."
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-4096:]: return "truncated PNG: no IEND chunk at its end"
+    if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
+        return "truncated JPEG: no end-of-image marker after its image data"     # libjpeg would pad it with grey
+    return ""
+
+def _decode(path: Path, what: str = "image") -> np.ndarray:
+    "Decode an image file as stored (IMREAD_UNCHANGED); FileNotFoundError / ValueError naming the file."
+    if not path.is_file(): raise FileNotFoundError(f"{path}: {what} not found")
+    data = path.read_bytes()
+    why = _truncated(data)
+    img = None if why else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None: raise ValueError(f"{path}: not a readable {what} ({why or 'corrupt or not an image'})")
+    return img
 
 def read_depth_png(path) -> np.ndarray:
     "A KITTI depth PNG -> float32 metres (H, W), 0 where there is no depth."
     path = Path(path)
-    q = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if q is None: raise ValueError(f"{path}: not a readable PNG")
+    q = _decode(path, "PNG")
     if q.dtype != np.uint16 or q.ndim != 2: raise ValueError(f"{path}: expected a 16-bit single-channel depth PNG, got {q.dtype} {q.shape}")
     return q.astype(np.float32) / 256.0
 
 def read_image(path) -> np.ndarray:
     "An image file -> uint8 RGB (H, W, 3); grayscale frames (odometry image_0) are repeated to 3 channels."
-    path = Path(path)
-    if not path.is_file(): raise FileNotFoundError(f"{path}: image not found")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None: raise ValueError(f"{path}: not a readable image (truncated or corrupt?)")
+    img = _decode(Path(path))
     if img.dtype == np.uint16: img = (img >> 8).astype(np.uint8)
     if img.ndim == 2: return np.repeat(img[..., None], 3, -1)
     if img.shape[2] == 4: img = img[..., :3]
@@ -200,6 +244,37 @@ def read_frame(ref) -> np.ndarray:
     "uint8 RGB (H, W, 3) of a frame reference: an image path, or `path::k/n` (slot k of a horizontal strip of n)."
     return read_frames([ref])[0]
 
+def image_header_size(path) -> tuple | None:
+    "(H, W) from the header of a PNG or JPEG file without decoding it; None if the header cannot be parsed."
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+            if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
+                w, h = struct.unpack(">II", head[16:24]); return (int(h), int(w))
+            if head[:2] != b"\xff\xd8": return None
+            f.seek(2)
+            while True:                                     # JPEG markers up to the first start-of-frame
+                b = f.read(1)
+                while b == b"\xff": b = f.read(1)            # fill bytes
+                if not b: return None
+                m = b[0]
+                if m == 0xD8 or m == 0x01 or 0xD0 <= m <= 0xD7: continue
+                seg = f.read(2)
+                if len(seg) < 2: return None
+                n = struct.unpack(">H", seg)[0]
+                if m in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
+                    sof = f.read(5)
+                    if len(sof) < 5: return None
+                    h, w = struct.unpack(">HH", sof[1:5]); return (int(h), int(w))
+                if m == 0xDA or n < 2: return None
+                f.seek(n - 2, 1)
+    except OSError:
+        return None
+
 def image_size(ref) -> tuple:
-    "(H, W) of a frame reference (reads the image header via OpenCV)."
+    "(H, W) of a frame reference: from the file header when it can be parsed (PNG, JPEG), else by decoding it."
+    m = _slot.match(str(ref))
+    if m is None:
+        hw = image_header_size(ref)
+        if hw is not None and hw[0] > 0 and hw[1] > 0: return hw
     return read_frame(ref).shape[:2]

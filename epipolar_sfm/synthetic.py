@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import contextlib
 import functools
+import importlib
 import json
 import math
 import sys
@@ -20,7 +22,8 @@ import numpy as np
 import torch
 
 from .core import atomic_write_bytes, atomic_write_text
-from .kitti import read_depth_png, write_calib_file, write_depth_png, write_poses
+from .kitti import make_dir, read_depth_png, write_calib_file, write_depth_png, write_poses, writing
+from .fivepoint import start_workers, stop_if_reimported, stop_workers
 from .geometry import resize_intrinsics
 
 # %% auto #0
@@ -803,7 +806,9 @@ def _frame_paths(seq_dir: Path, i: int):
     return seq_dir / "image_2" / name, seq_dir / "depth" / name, seq_dir / "moving" / name
 
 def _render_chunk(settings: dict, seq: int, n_frames: int, seq_dir: str, frames: list, overwrite: bool):
-    "Render and write frames of one sequence (runs in a worker process): (written, skipped, failures)."
+    """Render and write frames of one sequence (runs in a worker process): (written, skipped, failures).
+    A frame that fails to render is reported and the others go on; a failed write (OSError: a full disk)
+    stops the run, naming the file (nothing is left under that name)."""
     world = _street_cached(settings["seed"], seq, n_frames, tuple(settings["size"]), settings["ss"],
                            settings["noise_std"], settings["exposure_jitter"], settings["moving"], settings["blur"])
     written, skipped, failures = [], [], []
@@ -813,51 +818,76 @@ def _render_chunk(settings: dict, seq: int, n_frames: int, seq_dir: str, frames:
             skipped.append(i); continue
         try:
             f = world.render(i)
-            write_depth_png(paths[1], np.where(f.depth <= MAX_DEPTH, f.depth, 0))
-            atomic_write_bytes(paths[2], cv2.imencode(".png", f.moving.astype(np.uint8) * 255)[1].tobytes())
-            atomic_write_bytes(paths[0], cv2.imencode(".png", np.ascontiguousarray(f.image[:, :, ::-1]))[1].tobytes())
-            written.append(i)
+            pngs = (cv2.imencode(".png", np.ascontiguousarray(f.image[:, :, ::-1]))[1].tobytes(),
+                    cv2.imencode(".png", f.moving.astype(np.uint8) * 255)[1].tobytes())
         except Exception as e:                    # one bad frame never takes the run down
-            failures.append((seq, i, f"{type(e).__name__}: {e}"))
+            failures.append((seq, i, f"{type(e).__name__}: {e}")); continue
+        write_depth_png(paths[1], np.where(f.depth <= MAX_DEPTH, f.depth, 0))
+        with writing(paths[2]): atomic_write_bytes(paths[2], pngs[1])
+        with writing(paths[0]): atomic_write_bytes(paths[0], pngs[0])     # the image last: it marks a whole frame
+        written.append(i)
     return written, skipped, failures
 
-def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=(128, 416), seed: int = 0,
-                           ss: int = 1, noise_std: float = 0.01, exposure_jitter: float = 0.02, moving: bool = True,
-                           blur: float = 0.6, workers: int = 1, overwrite: bool = False, progress: bool = True) -> dict:
-    """Render `n_sequences` sequences of `n_frames` frames into `out` in the KITTI odometry layout (plus
-    `depth/` and `moving/`). Resumable: existing frames are kept unless `overwrite`. Returns a summary
-    dict: out, written, skipped, failures (list of (sequence, frame, message)), seconds."""
-    from tqdm.auto import tqdm
-    t0 = time.time()
+def _check_synthetic_args(out, n_sequences, n_frames, size, workers, **kw) -> tuple:
+    "Check the arguments of `make_synthetic_dataset` (ValueError naming the argument); return `size` as (H, W)."
     for name, val, hi in (("n_sequences", n_sequences, 100), ("n_frames", n_frames, 10**6), ("workers", workers, 256)):
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not 1 <= val <= hi:
             raise ValueError(f"{name}: expected an integer in [1, {hi}], got {val!r}")
     out = Path(out)
     if out.exists() and not out.is_dir(): raise ValueError(f"out: expected a folder, got the file {out}")
     size = _check_size(size)
-    SyntheticStreet(seed, 0, 1, size, ss, noise_std, exposure_jitter, moving, blur)    # validates the rest
+    SyntheticStreet(kw["seed"], 0, 1, size, kw["ss"], kw["noise_std"], kw["exposure_jitter"], kw["moving"], kw["blur"])
+    return size
+
+def _remove_temporaries(seq_dir: Path):
+    "Hidden temporary files that a stopped worker left behind (atomic writes in progress)."
+    for sub in ("image_2", "depth", "moving"):
+        for p in (seq_dir / sub).glob(".*.png.*"):
+            with contextlib.suppress(OSError): p.unlink()
+
+def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=(128, 416), seed: int = 0,
+                           ss: int = 1, noise_std: float = 0.01, exposure_jitter: float = 0.02, moving: bool = True,
+                           blur: float = 0.6, workers: int = 1, overwrite: bool = False, progress: bool = True) -> dict:
+    """Render `n_sequences` sequences of `n_frames` frames into `out` in the KITTI odometry layout (plus
+    `depth/` and `moving/`). Resumable: existing frames are kept unless `overwrite`. Returns a summary
+    dict: out, written, skipped, failures (list of (sequence, frame, message)), seconds.
+
+    `workers` > 1 renders in processes; where they cannot start (a script without the main guard, a sandbox)
+    it warns once and renders here. Ctrl-C keeps every frame already written (rerun to resume); a failed
+    write raises an OSError naming the file."""
+    from tqdm.auto import tqdm
+    stop_if_reimported()
+    t0 = time.time()
+    size = _check_synthetic_args(out, n_sequences, n_frames, size, workers, seed=seed, ss=ss, noise_std=noise_std,
+                                 exposure_jitter=exposure_jitter, moving=moving, blur=blur)
+    out = Path(out)
     settings = dict(format=_FORMAT, seed=int(seed), size=list(size), ss=int(ss), noise_std=float(noise_std),
                     exposure_jitter=float(exposure_jitter), moving=bool(moving), blur=float(blur),
                     n_sequences=int(n_sequences), n_frames=int(n_frames))
+    make_dir(out, "output folder")
     meta = out / "synthetic.json"
     if meta.exists() and not overwrite:
         try:
             old = json.loads(meta.read_text())
+            if not isinstance(old, dict): raise ValueError("not a JSON object")
         except Exception as e:
-            raise ValueError(f"{meta}: unreadable ({e}); remove it or pass overwrite=True") from None
+            raise ValueError(f"{meta}: unreadable ({type(e).__name__}: {e}); delete it, or rerun with --overwrite "
+                             "(overwrite=True from Python)") from None
         diff = {k: (old.get(k), settings[k]) for k in _CONTENT_KEYS if old.get(k) != settings[k]}
         if diff:
-            raise ValueError(f"out: {out} holds a synthetic dataset made with other settings {diff} "
-                             "(old, new); use another folder or overwrite=True")
-    atomic_write_text(meta, json.dumps(settings, indent=1) + "\n")
-    jobs = []
+            raise ValueError(f"{out}: holds a synthetic dataset made with other settings {diff} (old, new); use "
+                             "another folder, or rerun with --overwrite to render it again (overwrite=True from Python)")
+    with writing(meta): atomic_write_text(meta, json.dumps(settings, indent=1) + "\n")
+    jobs, seq_dirs = [], []
     for seq in range(n_sequences):
         seq_dir = out / "sequences" / f"{seq:02d}"
         world = _street_cached(seed, seq, int(n_frames), size, ss, noise_std, exposure_jitter, moving, blur)
         write_calib_file(seq_dir / "calib.txt", calib_entries(world.K))
-        atomic_write_text(seq_dir / "times.txt", "".join(f"{0.1 * i:.6e}\n" for i in range(n_frames)))
+        with writing(seq_dir / "times.txt"):
+            atomic_write_text(seq_dir / "times.txt", "".join(f"{0.1 * i:.6e}\n" for i in range(n_frames)))
         write_poses(out / "poses" / f"{seq:02d}.txt", world.poses)
-        for sub in ("image_2", "depth", "moving"): (seq_dir / sub).mkdir(parents=True, exist_ok=True)
+        for sub in ("image_2", "depth", "moving"): make_dir(seq_dir / sub, "frame folder")
+        _remove_temporaries(seq_dir); seq_dirs.append(seq_dir)
         for c0 in range(0, n_frames, 25):
             jobs.append((settings, seq, int(n_frames), str(seq_dir), list(range(c0, min(c0 + 25, n_frames))), overwrite))
     summary = dict(out=str(out), written=0, skipped=0, failures=[])
@@ -867,22 +897,33 @@ def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=
         summary["written"] += len(w); summary["skipped"] += len(s); summary["failures"] += f
         bar.update(len(w) + len(s) + len(f))
     try:
-        if workers == 1:
+        pool = None
+        if workers > 1:
+            import multiprocessing as mp
+            pool = start_workers(workers, mp.get_context("spawn"), what="synth")
+        if pool is None:
             for job in jobs: collect(_render_chunk(*job))
         else:
-            import multiprocessing as mp
-            with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-                futs = {ex.submit(_render_chunk, *job): job for job in jobs}
+            render = getattr(importlib.import_module("epipolar_sfm.synthetic"), "_render_chunk")   # importable by workers
+            try:
+                futs = {pool.submit(render, *job): job for job in jobs}
                 for fut in cf.as_completed(futs):
                     try: collect(fut.result())
+                    except OSError: raise                 # a failed write (full disk): stop, naming the file
                     except Exception as e:               # a worker died: report its frames, keep going
                         job = futs[fut]
                         collect(([], [], [(job[1], i, f"{type(e).__name__}: {e}") for i in job[4]]))
+            except BaseException:                        # Ctrl-C or a failed write: stop the workers now
+                stop_workers(pool)
+                for d in seq_dirs: _remove_temporaries(d)
+                raise
+            pool.shutdown(wait=True)
     finally:
         bar.close()
     summary["failures"].sort()
     summary["seconds"] = round(time.time() - t0, 2)
     return summary
+
 
 # %% ../nbs/05_synthetic.ipynb #b99f71c2
 def _parse_size(text: str) -> tuple:
@@ -893,7 +934,8 @@ def _parse_size(text: str) -> tuple:
 
 def cli_synth(argv: list[str] | None = None) -> int:
     "Render the synthetic driving world into a KITTI odometry layout (with true depth and moving masks)."
-    p = argparse.ArgumentParser(prog="epipolar-sfm synth", description=cli_synth.__doc__)
+    p = argparse.ArgumentParser(prog="epipolar-sfm synth", description=cli_synth.__doc__,
+                                usage="%(prog)s --out DIR [--sequences N] [--frames N] [--size HxW] [--workers N] [options]")
     p.add_argument("--out", required=True, help="output folder (created; a rerun resumes)")
     p.add_argument("--sequences", type=int, default=2, help="number of sequences (default 2)")
     p.add_argument("--frames", type=int, default=100, help="frames per sequence (default 100)")
@@ -909,16 +951,23 @@ def cli_synth(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     try:
         a = p.parse_args(argv)
+        _check_synthetic_args(a.out, a.sequences, a.frames, a.size, a.workers, seed=a.seed, ss=a.ss, noise_std=a.noise,
+                              exposure_jitter=a.exposure, moving=not a.no_moving, blur=a.blur)
+    except ValueError as e:                       # a flag's value: a usage error, like argparse's own
+        flag = {"n_sequences": "--sequences", "n_frames": "--frames", "workers": "--workers", "out": "--out",
+                "size": "--size", "ss": "--ss", "noise_std": "--noise", "exposure_jitter": "--exposure", "blur": "--blur"}
+        name = str(e).split(":")[0]
+        try: p.error(f"{flag[name]} ({e})" if name in flag else str(e))
+        except SystemExit as x: return int(x.code or 0)
     except SystemExit as e:
         return int(e.code or 0)
-    try:
-        s = make_synthetic_dataset(a.out, a.sequences, a.frames, a.size, a.seed, a.ss, a.noise, a.exposure,
-                                   not a.no_moving, a.blur, a.workers, a.overwrite, progress=not a.quiet)
-    except ValueError as e:
-        print(f"epipolar-sfm synth: error: {e}", file=sys.stderr)
-        return 2
+    # bad data or environment (an output folder that cannot be created, a full disk, another dataset in --out):
+    # ValueError / OSError, which `epipolar-sfm` prints as one line; Ctrl-C keeps the frames written
+    s = make_synthetic_dataset(a.out, a.sequences, a.frames, a.size, a.seed, a.ss, a.noise, a.exposure,
+                               not a.no_moving, a.blur, a.workers, a.overwrite, progress=not a.quiet)
     print(f"synth: {s['written']} frames written, {s['skipped']} already there, {len(s['failures'])} failed "
           f"in {s['seconds']} s -> {s['out']}")
     for seq, i, msg in s["failures"][:20]:
         print(f"  failed: sequence {seq:02d} frame {i:06d}: {msg}", file=sys.stderr)
     return 1 if s["failures"] else 0
+

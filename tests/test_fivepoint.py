@@ -97,8 +97,9 @@ def test_cli(tmp_path, capsys):
     assert c.frame_path(0).samefile(SEQ / "image_0" / "000000.png")
     assert cli_fivepoint(args) == 0                            # second run: read back, nothing computed
     assert "0 computed" in capsys.readouterr().out
-    assert cli_fivepoint(args[:-3] + ["--threshold", "2", "--quiet"]) == 2      # other settings, no --overwrite
-    assert "exists and was built with other settings" in capsys.readouterr().err
+    assert cli_fivepoint(args[:-3] + ["--threshold", "2", "--quiet"]) == 1      # other settings, no --overwrite
+    err = capsys.readouterr().err
+    assert "exists and was built with other settings (est.threshold: 0.5 -> 2.0)" in err and "--overwrite" in err
     # one sequence folder works as DATA too; the console script dispatches to cli_fivepoint
     exe = shutil.which("epipolar-sfm") or str(Path(sys.executable).parent / "epipolar-sfm")
     if Path(exe).exists():
@@ -109,10 +110,11 @@ def test_cli(tmp_path, capsys):
 
 
 def test_cli_bad_input(tmp_path, capsys):
-    assert cli_fivepoint([str(tmp_path / "missing")]) == 2
-    assert "no folder" in capsys.readouterr().err
-    assert cli_fivepoint([str(tmp_path)]) == 2
-    assert "no KITTI odometry sequence" in capsys.readouterr().err
+    "Bad input raises (FileNotFoundError / ValueError naming the path: `epipolar-sfm` prints one line); bad flags exit 2."
+    with pytest.raises(FileNotFoundError, match="missing: no such folder"):
+        cli_fivepoint([str(tmp_path / "missing")])
+    with pytest.raises(ValueError, match="no KITTI odometry sequence"):
+        cli_fivepoint([str(tmp_path)])
     with pytest.raises(SystemExit):
         cli_fivepoint(["--size", "128"])
 
@@ -147,24 +149,27 @@ def test_build_bad_input(tmp_path):
 
 
 @needs_fixture
-def test_workers_that_cannot_start_stop_the_run(tmp_path):
-    "A script without the __main__ guard: the workers die at start; the run stops, no pair is recorded as failed."
+def test_workers_that_cannot_start_work_in_this_process(tmp_path):
+    """A script without the __main__ guard (default start method, forkserver): the workers die at start; one
+    warning says why, the cache is computed in the calling process, and no traceback is printed."""
     script = tmp_path / "unguarded.py"
     script.write_text(BUILD.replace('if __name__ == "__main__":', "if True:"))
     out = tmp_path / "cache.npz"
     r = subprocess.run([sys.executable, str(script), str(SEQ), str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode != 0 and "guard it with" in r.stderr, r.stderr[-2000:]
-    assert not out.exists()
-    assert not list(out.with_name(out.name + ".parts").glob("chunk_*.npz"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and r.stderr.count("worker processes cannot start") == 1, r.stderr[-2000:]
+    assert "unguarded.py again" in r.stderr and 'if __name__ == "__main__":' in r.stderr
+    c = load_essential_cache(out)
+    assert len(c) == 100 and c.ok.all()
 
 
 CRASHER = textwrap.dedent("""
-    import os, cv2
-    _imread = cv2.imread
-    def imread(path, *a, **k):                 # a frame that kills the process that decodes it
-        if str(path).endswith("crash.png"): os._exit(3)
-        return _imread(path, *a, **k)
-    cv2.imread = imread
+    import os, pathlib
+    _read = pathlib.Path.read_bytes
+    def read_bytes(self):                      # a frame that kills the process that decodes it (kitti.read_image)
+        if self.name == "crash.png": os._exit(3)
+        return _read(self)
+    pathlib.Path.read_bytes = read_bytes
 """)
 
 CRASH_BUILD = textwrap.dedent("""
