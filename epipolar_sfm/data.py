@@ -507,6 +507,8 @@ def cli_prepare(argv: list[str] | None = None) -> int:
     p.add_argument("--cache-at-full-resolution", action="store_true", help="estimate E on the original frames")
     p.add_argument("--workers", type=int, default=None, help="processes for the five-point cache (default: all cores; 0: this process)")
     p.add_argument("--overwrite", action="store_true", help="replace five-point caches built with other settings")
+    p.add_argument("--eigen-gt", action="store_true", help="raw only: also write DATA/gt_depths.npz, the velodyne depth "
+                                                            "of the 697 Eigen test images that eval-depth reads")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if min(a.size) < 8: p.error(f"--size: expected H W of at least 8 pixels each, got {a.size}")
@@ -544,4 +546,7 @@ def cli_prepare(argv: list[str] | None = None) -> int:
         except Exception:                       # a bug: show it, and go on with the other sequences
             failed.append(seq.name); traceback.print_exc()
     print(f"prepared {len(seqs) - len(failed)} of {len(seqs)} sequences" + (f"; failed: {failed}" if failed else ""))
+    if a.eigen_gt:
+        if not isinstance(ds, KittiRaw): p.error(f"--eigen-gt: only for a KITTI raw root; {a.data} has the {layout} layout")
+        print(f"Eigen test ground truth: {export_eigen_gt(a.data, progress=not a.no_progress)}")
     return 1 if failed else 0

@@ -78,6 +78,6 @@ def sampson_distance(E: torch.Tensor, K: torch.Tensor, uv_s: torch.Tensor, eps: 
     pt = pixel_grid(H, W, uv_s.device, uv_s.dtype).expand(B, 3, H * W)
     ps = torch.cat([uv_s.reshape(B, 2, H * W), torch.ones_like(uv_s[:, :1].reshape(B, 1, H * W))], 1)
     Fp, Ftp = Fm @ pt, Fm.transpose(1, 2) @ ps
-    num = (ps * Fp).sum(1) ** 2
+    r = (ps * Fp).sum(1).abs()                   # |p_s^T F p_t|: sqrt(r^2) would have a NaN gradient at r = 0
     den = Fp[:, 0] ** 2 + Fp[:, 1] ** 2 + Ftp[:, 0] ** 2 + Ftp[:, 1] ** 2
-    return (num / den.clamp(min=eps)).sqrt().reshape(B, 1, H, W)
+    return (r / den.clamp(min=eps).sqrt()).reshape(B, 1, H, W)
