@@ -273,7 +273,9 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
         steps = max(50, int(budget / per_step / 1.15) // 25 * 25)
         say(f"   (one 'final' step takes {per_step:.2f} s on one core: {steps} steps fit the {minutes:g}-minute budget)")
     p = dc.replace(p, steps=steps)
-    cfgs = [job_config(Job(v, v, (), seed), p, train_root, test_root, out / "runs") for v in ("final", "sfmlearner")]
+    # the baseline with the smoothness weight that lets SfMLearner learn at this size (see `ablation`)
+    cfgs = [job_config(Job("final", "final", (), seed), p, train_root, test_root, out / "runs"),
+            job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005),), seed), p, train_root, test_root, out / "runs")]
     say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
         f"(batch {p.batch_size}, width {p.width}, bf16 on CPU); logs in {out / 'runs'}")
     status = run_jobs(cfgs, p.parallel, p.threads, progress=verbose)
