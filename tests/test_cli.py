@@ -23,8 +23,11 @@ def test_demo_runs_and_passes(tmp_path):
     assert "PASSED" in r.stdout
     import json
     res = json.loads((tmp_path / "demo" / "demo.json").read_text())
-    assert res["pairs_ok"] > 0 and res["steps"] == 6
-    assert (tmp_path / "demo" / "synth" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
+    assert res["pairs_ok"] > 0 and res["steps"] == 3
+    assert (tmp_path / "demo" / "data" / "world-0-train" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
+    table = (tmp_path / "demo" / "depth_table.md").read_text()
+    for row in ("| final |", "| sfmlearner |", "| constant depth |"): assert row in table, table
+    assert (tmp_path / "demo" / "depth_maps.png").stat().st_size > 1000
 
 
 def test_unknown_command_is_a_clear_error():
