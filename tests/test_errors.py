@@ -269,8 +269,9 @@ CASES = [
 
     # ---- demo, readme, docs
     Case("demo: --out that cannot be created", ["demo", "--quick", "--out", "{t}/afile/sub"], 1,
-         ["{t}/afile/sub/synth: cannot create the output folder", "afile is a file"], setup=afile),
-    Case("demo: --frames x", ["demo", "--frames", "x"], 2, ["argument --frames: invalid int value: 'x'"]),
+         ["{t}/afile/sub/data/world-0-train: cannot create the output folder", "afile is a file"], setup=afile),
+    Case("demo: --minutes x", ["demo", "--minutes", "x"], 2, ["argument --minutes: invalid float value: 'x'"]),
+    Case("demo: --minutes 0", ["demo", "--minutes", "0"], 2, ["--minutes: expected a positive number"]),
     Case("readme: --root that is not a checkout", ["readme", "--root", "{t}/nope"], 1, ["root: expected a checkout with settings.ini, got {t}/nope"]),
     Case("readme: unknown flag", ["readme", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
     Case("docs: --root that is not a checkout", ["docs", "--root", "{t}/nope"], 1, ["root: expected a checkout with settings.ini, got {t}/nope"]),

@@ -12,8 +12,15 @@ def _shell_blocks(text):
 
 
 def test_readme_states_exactly_two_setup_commands():
-    blocks = _shell_blocks((ROOT / "README.md").read_text())
-    assert blocks == [RUN_CMD, TEST_CMD], blocks
+    text = (ROOT / "README.md").read_text()
+    start = text.index("## Get started")
+    section = text[start:text.index("\n## ", start + 1)]
+    assert _shell_blocks(section) == [RUN_CMD, TEST_CMD], _shell_blocks(section)
+    later = _shell_blocks(text[text.index("\n## ", start + 1):])
+    assert later, "the user guide's recipes (KITTI, own frames) follow the setup commands"
+    for b in later:                              # they use commands that exist
+        from epipolar_sfm.cli import COMMANDS
+        for cmd in re.findall(r"epipolar-sfm ([a-z-]+)", b): assert cmd in COMMANDS, cmd
 
 
 def test_ci_runs_the_readme_test_command():
