@@ -349,7 +349,8 @@ class SnippetDataset(Dataset):
         self.caches = None
         if cache == "auto":
             csize = self.size if cache_size == "same" else cache_size
-            self.caches = [self._load_cache(seq, csize) for seq in self.sequences]
+            used = {i for i, _ in self.items}              # a drive without targets (a test scene) needs no cache
+            self.caches = [self._load_cache(seq, csize) if i in used else None for i, seq in enumerate(self.sequences)]
             for i, t in self.items: self._entries(i, t)           # every pair present: fail now, not mid-epoch
 
     def _load_cache(self, seq, size):
