@@ -77,7 +77,7 @@ class TrainConfig:
     seed: int = 0
     workers: int = 2                   # DataLoader processes
     precision: str = "auto"            # auto (bf16 where measured faster: CUDA with bf16, CPUs with AVX-512 bf16/AMX), fp32, bf16, fp16
-    memory_format: str = "auto"        # auto (NCHW: channels_last measured 3x slower under bf16 on CPU), nchw, channels_last
+    memory_format: str = "auto"        # auto (NCHW: channels_last was never faster under bf16 on this CPU), nchw, channels_last
     compile: bool = False              # torch.compile the networks
     device: str = "auto"
     augment: bool = True               # scale, crop, flip (K and E follow)
