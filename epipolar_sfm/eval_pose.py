@@ -15,14 +15,14 @@ import numpy as np
 from .core import atomic_write_text
 from .data import KittiOdometry, Sequence
 from .eval_depth import cached_eval, eval_path, load_model, markdown_table
-from .geometry import rotation_error, translation_direction_error
+from .geometry import chain_poses, rotation_error, translation_direction_error
 from .kitti import read_frames, read_poses, write_poses
 
 # %% auto #0
 __all__ = ['KITTI_LENGTHS', 'align_snippet', 'snippet_ate', 'snippet_rmse', 'snippet_rotation_error', 'snippet_camera_poses',
            'gt_snippets', 'snippet_errors', 'summarize', 'pose_errors', 'fivepoint_snippets', 'find_fivepoint_cache',
-           'chain_poses', 'consecutive_from_snippets', 'trajectory_from_snippets', 'snippets_from_trajectory',
-           'umeyama', 'align_trajectory', 'kitti_odometry_errors', 'rotation_to_quaternion', 'read_times', 'write_tum',
+           'consecutive_from_snippets', 'trajectory_from_snippets', 'snippets_from_trajectory', 'umeyama',
+           'align_trajectory', 'kitti_odometry_errors', 'rotation_to_quaternion', 'read_times', 'write_tum',
            'export_trajectory', 'predict_snippets', 'evaluate_pose', 'format_pose_table', 'cli_eval_pose',
            'translation_direction_error', 'rotation_error']
 
@@ -156,13 +156,6 @@ def _poses(P, name: str) -> np.ndarray:
     if P.ndim != 3 or P.shape[1:] != (4, 4): raise ValueError(f"{name}: expected poses of shape (N, 4, 4), got {P.shape}")
     if not np.all(np.isfinite(P)): raise ValueError(f"{name}: expected finite poses")
     return P
-
-def chain_poses(rel) -> np.ndarray:
-    "Camera-to-world poses (N, 4, 4), P_0 = I, from consecutive relative poses T_{k->k+1} (N-1, 4, 4): P_{k+1} = P_k T^-1."
-    rel = _poses(rel, "rel")
-    P = [np.eye(4)]
-    for T in rel: P.append(P[-1] @ np.linalg.inv(T))
-    return np.stack(P)
 
 def _scaled(T, s):
     T = np.array(T, dtype=np.float64); T[..., :3, 3] *= s

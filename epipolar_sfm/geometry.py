@@ -16,8 +16,8 @@ from .core import check_tensor
 
 # %% auto #0
 __all__ = ['pixel_grid', 'backproject', 'project', 'euler2mat', 'mat2euler', 'pose_vec2mat', 'mat2pose_vec', 'invert_pose',
-           'compose_poses', 'rotation_error', 'translation_direction_error', 'scale_intrinsics', 'resize_intrinsics',
-           'crop_intrinsics', 'pyramid_intrinsics', 'warp_coords', 'sample', 'inverse_warp']
+           'compose_poses', 'rotation_error', 'translation_direction_error', 'chain_poses', 'scale_intrinsics',
+           'resize_intrinsics', 'crop_intrinsics', 'pyramid_intrinsics', 'warp_coords', 'sample', 'inverse_warp']
 
 # %% ../nbs/00_geometry.ipynb #f40060a0
 @functools.lru_cache(maxsize=64)
@@ -126,6 +126,16 @@ def translation_direction_error(t_a, t_b):
     n = np.linalg.norm(t_a, axis=-1) * np.linalg.norm(t_b, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.arccos(np.clip((t_a * t_b).sum(-1) / n, -1.0, 1.0))
+
+# %% ../nbs/00_geometry.ipynb #a07c7d65
+def chain_poses(rel) -> np.ndarray:
+    "Camera-to-world poses (N, 4, 4), P_0 = I, from consecutive relative poses T_{k->k+1} (N-1, 4, 4): P_{k+1} = P_k T^-1 (numpy)."
+    rel = np.asarray(rel, dtype=np.float64)
+    if rel.ndim != 3 or rel.shape[1:] != (4, 4):
+        raise ValueError(f"rel: expected relative poses of shape (N, 4, 4), got {rel.shape}")
+    P = [np.eye(4)]
+    for T in rel: P.append(P[-1] @ np.linalg.inv(T))
+    return np.stack(P)
 
 # %% ../nbs/00_geometry.ipynb #69f13473
 def _as_K(K):

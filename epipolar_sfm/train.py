@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from .core import atomic_path, atomic_write_text, finite_checks, get_device
 from .data import KittiRaw, SnippetDataset, collate_snippets, depth_partner, detect_layout, open_dataset
-from .geometry import inverse_warp, pose_vec2mat
+from .geometry import chain_poses, inverse_warp, pose_vec2mat
 from .kitti import read_image, write_poses
 from .losses import LossConfig, disp_to_depth, total_loss
 from .nets import NetConfig, Variant, depth_passes, variant
@@ -44,8 +44,8 @@ __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE
            'resolve_precision', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'Nets', 'validate',
            'save_checkpoint', 'read_checkpoint', 'RunLog', 'read_log', 'TrainingDiverged', 'train', 'TrainedModel',
            'checkpoint_path', 'load_checkpoint', 'predict_depth_tensor', 'predict_depth', 'predict_pose',
-           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'chain_poses',
-           'predict_sequence', 'cli_predict']
+           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence',
+           'cli_predict']
 
 # %% ../nbs/07_train.ipynb #db6cab84
 @dataclass
@@ -867,12 +867,6 @@ def colorize(inv_depth: np.ndarray, cmap: str = "magma") -> np.ndarray:
     lo, hi = np.percentile(inv_depth, [1, 99])
     x = np.clip((inv_depth - lo) / max(hi - lo, 1e-12), 0, 1)
     return (matplotlib.colormaps[cmap](x)[..., :3] * 255).round().astype(np.uint8)
-
-def chain_poses(rel: list) -> np.ndarray:
-    "Camera-to-world poses `(N, 4, 4)` (first camera = world) from `rel[i] = T_{i->i+1}` (X_{i+1} = T X_i)."
-    P = [np.eye(4)]
-    for T in rel: P.append(P[-1] @ np.linalg.inv(T))
-    return np.stack(P)
 
 def predict_sequence(model_or_ckpt, frames: list, out, cmap: str = "magma", progress: bool = True) -> dict:
     """Depth of every frame `[(name, image)]` (its previous frame as the second view, the next for the first), written
