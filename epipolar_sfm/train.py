@@ -572,7 +572,7 @@ def train(cfg: TrainConfig, return_nets: bool = False):
                         (scaler.scale(loss) if scaler is not None else loss).backward()
                         if scaler is not None: scaler.unscale_(opt)
                         gnorm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip or float("inf"))
-                        ok = bool(torch.isfinite(gnorm)) and bool(torch.isfinite(loss.detach()))   # one sync per step
+                        ok = bool(torch.isfinite(gnorm) & torch.isfinite(loss.detach()))   # one host sync per step
                         if not ok:
                             bad += 1
                             opt.zero_grad(set_to_none=True)
