@@ -27,6 +27,7 @@ min_python = cfg["min_python"]
 requirements = cfg.get("requirements", "").split()
 dev_requirements = cfg.get("dev_requirements", "").split()
 tb_requirements = cfg.get("tb_requirements", "").split()
+export_requirements = cfg.get("export_requirements", "").split()
 scripts = [s.strip() for s in cfg.get("console_scripts", "").split("\n") if s.strip()]
 
 setuptools.setup(
@@ -45,7 +46,7 @@ setuptools.setup(
     include_package_data=True,
     package_data={cfg["lib_name"]: ["splits/kitti/*.txt", "assets/*.css", "assets/katex/*", "assets/katex/fonts/*.woff2"]},
     install_requires=requirements,
-    extras_require={"dev": dev_requirements, "tb": tb_requirements},
+    extras_require={"dev": dev_requirements, "tb": tb_requirements, "export": export_requirements},
     dependency_links=cfg.get("dep_links", "").split(),
     python_requires=">=" + min_python,
     long_description=(here / "README.md").read_text(encoding="utf-8"),

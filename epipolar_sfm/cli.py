@@ -27,6 +27,7 @@ COMMANDS = {
     "prepare":    ("epipolar_sfm.data",       "cli_prepare",    "resize KITTI raw / odometry frames (or your own) and build the five-point cache"),
     "train":      ("epipolar_sfm.train",      "cli_train",      "train depth and pose networks (one variant of the paper)"),
     "predict":    ("epipolar_sfm.train",      "cli_predict",    "depth maps and poses of frames or folders from a checkpoint"),
+    "export":     ("epipolar_sfm.export",     "cli_export",     "the depth or pose network as ONNX or TorchScript, for use outside PyTorch"),
     "eval-depth": ("epipolar_sfm.eval_depth", "cli_eval_depth", "depth metrics on the Eigen split"),
     "eval-pose":  ("epipolar_sfm.eval_pose",  "cli_eval_pose",  "pose metrics on KITTI odometry sequences"),
     "tables":     ("epipolar_sfm.tables",     "cli_tables",     "regenerate the paper's tables and figures from checkpoints"),

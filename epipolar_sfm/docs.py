@@ -14,8 +14,8 @@ from pathlib import Path
 from .core import atomic_write_text, repo_root
 
 # %% auto #0
-__all__ = ['process_notebook', 'notebook_to_markdown', 'build_readme', 'cli_readme', 'quarto_attrs', 'quarto_markdown',
-           'quarto_html', 'doc_pages', 'build_docs', 'cli_docs']
+__all__ = ['process_notebook', 'notebook_to_markdown', 'build_readme', 'readme_links', 'cli_readme', 'quarto_attrs',
+           'quarto_markdown', 'quarto_html', 'doc_pages', 'build_docs', 'cli_docs']
 
 # %% ../nbs/11_docs.ipynb #9c13cb5c
 _directive = re.compile(r"^\s*#\|\s*([\w-]+)\s*:\s*(.*?)\s*$")
@@ -101,7 +101,35 @@ def build_readme(root=None, out=None) -> Path:
     src = root / cfg.nbs_path.relative_to(cfg.config_path) / cfg.get("readme_nb", "index.ipynb")
     text = ("<!-- WARNING: generated from nbs/index.ipynb by `epipolar-sfm readme` (or `nbdev_readme`); "
             "edit the notebook, not this file. -->\n\n" + notebook_to_markdown(src))
-    return atomic_write_text(Path(out) if out else root / "README.md", text)
+    return atomic_write_text(Path(out) if out else root / "README.md", readme_links(text, root))
+
+def _blob_prefix(cfg) -> str:
+    "`git_url/blob/branch/` of settings.ini: where nbdev's source links point."
+    git = (cfg.get("git_url", "") or "").rstrip("/")
+    return f"{git}/blob/{cfg.get('branch', 'main') or 'main'}/" if git else ""
+
+def readme_links(md: str, root) -> str:
+    """The README's links to the Quarto site (`https://host/base/train.html#train`, made by nbdev for names in
+    backticks) and to the source on GitHub, made relative links into the repository: the notebook of that page
+    (`nbs/07_train.ipynb`) and the file. settings.ini names a doc host and a git URL that do not exist, so on the
+    repository page every such link would be dead; relative links work there and in a clone."""
+    import posixpath
+    root = Path(root)
+    cfg = _config(root)
+    site = ((cfg.get("doc_host", "") or "") + (cfg.get("doc_baseurl", "") or "")).rstrip("/")
+    nbs = cfg.nbs_path.relative_to(cfg.config_path).as_posix()
+    pages = {}
+    for nb, rel in doc_pages(root):
+        nb_rel = f"{nbs}/{nb.relative_to(cfg.nbs_path).as_posix()}"
+        page = rel.as_posix()
+        pages[page] = nb_rel
+        pages.setdefault(posixpath.join(posixpath.dirname(page), re.sub(r"^\d+_", "", posixpath.basename(page))), nb_rel)
+    if site:
+        md = re.sub(r"\]\(" + re.escape(site) + r"/([\w./-]*?\.html)?(#[^)\s]*)?\)",
+                    lambda m: f"]({pages.get(m.group(1) or 'index.html', nbs + '/')})", md)
+    prefix = _blob_prefix(cfg)
+    if prefix: md = re.sub(r"\]\(" + re.escape(prefix) + r"([^)#\s]+)(#[^)\s]*)?\)", r"](\1)", md)
+    return md
 
 def cli_readme(argv: list[str] | None = None) -> int:
     "Write README.md from nbs/index.ipynb with nbdev's processing and nbconvert (no Quarto needed)."
@@ -271,15 +299,22 @@ def _title(nb, fallback: str) -> tuple:
             if t: return re.sub(r"[`*]", "", t.group(1)), (d.group(1) if d else "")
     return fallback, ""
 
-def _local_links(html: str, here: str, site: str, names: dict) -> str:
-    "nbdev's links into the Quarto site (`https://host/base/losses.html#x`) made links to the pages here."
+def _local_links(html: str, here: str, site: str, names: dict, source: tuple | None = None) -> str:
+    """nbdev's links into the Quarto site (`https://host/base/losses.html#x`) made links to the pages here; with
+    `source = (git blob url prefix, the checkout relative to the docs folder)`, its "source" links on GitHub made
+    links to the file in the checkout (neither host exists for this project: settings.ini only names them)."""
     import posixpath
-    if not site: return html
+    up = posixpath.relpath(".", posixpath.dirname(here) or ".")
     def sub(m):
         page, frag = m.group(1), m.group(2) or ""
         if page not in names: return m.group(0)
         return 'href="' + posixpath.relpath(names[page], posixpath.dirname(here) or ".") + frag + '"'
-    return re.sub(r'href="' + re.escape(site.rstrip("/")) + r'/([\w./-]+?\.html)(#[^"]*)?"', sub, html)
+    if site: html = re.sub(r'href="' + re.escape(site.rstrip("/")) + r'/([\w./-]+?\.html)(#[^"]*)?"', sub, html)
+    if source and source[0]:
+        prefix, root_rel = source
+        html = re.sub(r'href="' + re.escape(prefix) + r'([^"#]+)(#[^"]*)?"',
+                      lambda m: 'href="' + posixpath.normpath(posixpath.join(up, root_rel, m.group(1))) + '"', html)
+    return html
 
 _page = """<!DOCTYPE html>
 <html lang="en">
@@ -354,6 +389,7 @@ def build_docs(root=None, out=None) -> list:
                     f'This notebook did not render</div><pre>{escape(traceback.format_exc())}</pre></div>')
         rendered.append((rel.as_posix(), title, desc, body))
     site = (cfg.get("doc_host", "") or "") + (cfg.get("doc_baseurl", "") or "")
+    source = (_blob_prefix(cfg), Path(os.path.relpath(root.resolve(), out.resolve())).as_posix())
     unnumbered = lambda p: posixpath.join(posixpath.dirname(p), re.sub(r"^\d+_", "", posixpath.basename(p)))
     names = {**{unnumbered(p): p for p, *_ in rendered}, **{p: p for p, *_ in rendered}}
     lib, written = cfg.get("lib_name", "docs"), []
@@ -373,7 +409,7 @@ def build_docs(root=None, out=None) -> list:
                if k + 1 < len(rendered) else "")
         html = _page.format(title=escape(title), desc=escape(desc), lib=escape(lib), up="../" * page.count("/"),
                             home=link(rendered[0][0]), nav="\n".join(nav), pager=prev + nxt,
-                            body=_local_links(body, page, site, names))
+                            body=_local_links(body, page, site, names, source))
         written.append(_write(out / page, html))
     for old in out.rglob("*.html"):                # pages of notebooks that were renamed or removed since the last build
         if old not in written and '<meta name="generator" content="epipolar-sfm docs">' in old.read_text(errors="replace"):

@@ -36,3 +36,34 @@ def test_torch_requirement_is_a_range():
     req = re.search(r"^requirements\s*=(.*)$", ini, re.M).group(1).split()
     torch_req = [r for r in req if r.startswith("torch")]
     assert torch_req and ">=" in torch_req[0] and "==" not in torch_req[0], torch_req
+
+
+# external references the README may cite; the project itself owns no host (settings.ini's doc_host and git_url
+# are placeholders that do not exist), so its own pages are linked relatively: the notebooks and files here
+EXTERNAL_HOSTS = {"quarto.org", "www.cvlibs.net", "arxiv.org", "doi.org", "github.com/ClementPinard", "github.com/tinghuiz",
+                  "github.com/nianticlabs", "pytorch.org", "docs.pytorch.org", "onnxruntime.ai", "onnx.ai", "nbdev.fast.ai"}
+
+
+def _links(text):
+    md = re.findall(r"\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)", text)
+    html = re.findall(r"""(?:href|src)=["']([^"']+)["']""", text)
+    return md + html
+
+
+def test_readme_links_resolve_and_point_nowhere_invented():
+    import configparser
+    text = (ROOT / "README.md").read_text()
+    ini = configparser.ConfigParser(); ini.read(ROOT / "settings.ini")
+    invented = {re.sub(r"^https?://", "", ini["DEFAULT"][k]).split("/")[0] for k in ("doc_host", "git_url")}
+    links = _links(text)
+    assert links, "the README links its notebooks"
+    bad = []
+    for link in links:
+        if link.startswith("#") or link.startswith("mailto:"): continue
+        m = re.match(r"^https?://([^/]+)(/[^/?#]*)?", link)
+        if m:
+            host, first = m.group(1), (m.group(2) or "").strip("/")
+            if host in invented or not ({host, f"{host}/{first}"} & EXTERNAL_HOSTS): bad.append(f"{link}: host not listed")
+        elif not (ROOT / link.split("#")[0]).exists():
+            bad.append(f"{link}: no such file in the repository")
+    assert not bad, bad
