@@ -27,9 +27,10 @@ from .fivepoint import start_workers, stop_if_reimported, stop_workers
 from .geometry import resize_intrinsics
 
 # %% auto #0
-__all__ = ['KITTI_SIZE', 'KITTI_K', 'KITTI_BASELINE', 'MAX_DEPTH', 'FACE0', 'TILE', 'FADE0', 'FADE1', 'synthetic_intrinsics',
-           'face_rects', 'raycast', 'noise_tile', 'tile_lookup', 'fbm', 'box_pulse', 'box_interval', 'SyntheticFrame',
-           'SyntheticStreet', 'render_frame', 'calib_entries', 'make_synthetic_dataset', 'cli_synth']
+__all__ = ['KITTI_SIZE', 'KITTI_K', 'KITTI_BASELINE', 'MAX_DEPTH', 'FACE0', 'TILE', 'FADE0', 'FADE1', 'SPEED_PROFILES',
+           'SLOW_FACTOR', 'STOP_AT', 'STOP_SHARE', 'RAMP_SHARE', 'synthetic_intrinsics', 'face_rects', 'raycast',
+           'noise_tile', 'tile_lookup', 'fbm', 'box_pulse', 'box_interval', 'stop_segment', 'speed_factor',
+           'SyntheticFrame', 'SyntheticStreet', 'render_frame', 'calib_entries', 'make_synthetic_dataset', 'cli_synth']
 
 # %% ../nbs/05_synthetic.ipynb #89117ebd
 KITTI_SIZE = (375, 1242)                                  # (H, W) of KITTI's rectified colour images
@@ -306,7 +307,8 @@ class _BoxTable:
 class _StreetWorld:
     "The geometry and motion of one sequence (see `SyntheticStreet`)."
     def __init__(self, seed: int = 0, sequence: int = 0, n_frames: int = 200, size=(128, 416), ss: int = 1,
-                 noise_std: float = 0.01, exposure_jitter: float = 0.02, moving: bool = True, blur: float = 0.6):
+                 noise_std: float = 0.01, exposure_jitter: float = 0.02, moving: bool = True, blur: float = 0.6,
+                 speed_profile: str | None = None, follow: bool = False):
         for name, val, lo, hi in (("seed", seed, 0, 2**63 - 1), ("sequence", sequence, 0, 10**6),
                                   ("n_frames", n_frames, 1, 10**6)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not lo <= val <= hi:
@@ -320,12 +322,18 @@ class _StreetWorld:
         self.size = _check_size(size)
         self.ss, self.noise_std, self.exposure_jitter = int(ss), float(noise_std), float(exposure_jitter)
         self.with_moving, self.blur = bool(moving), float(blur)
+        if speed_profile not in (None, *SPEED_PROFILES):
+            raise ValueError(f"speed_profile: expected None or one of {SPEED_PROFILES}, got {speed_profile!r}")
+        if not isinstance(follow, (bool, np.bool_)):
+            raise ValueError(f"follow: expected True or False, got {follow!r}")
+        self.speed_profile, self.follow = speed_profile, bool(follow)
         self.K = synthetic_intrinsics(self.size)
         H, W = self.size
         self.K_render = resize_intrinsics(self.K, (H, W), (H * ss, W * ss))
         self._street()
         self._trajectory()
         self._static_world()
+        self._following_cars()
         self._moving_objects()
 
     def _rng(self, *stream):
@@ -356,6 +364,11 @@ class _StreetWorld:
         wp, wr, wh = _waves(r, 3, (6, 40), 0.008), _waves(r, 3, (8, 50), 0.006), _waves(r, 3, (5, 30), 0.015)
         k = np.arange(n)
         v = np.clip(v0 + _eval_waves(wv, k), 0.5, 1.5)
+        clock = k                                  # the time of the jitter and of the lead car's drift
+        if self.speed_profile is not None:         # (the default path stays as it was, bit for bit)
+            fac = speed_factor(self.speed_profile, self.n_frames, n)
+            v = v * fac
+            clock = np.concatenate([[0.0], np.cumsum(fac[:-1])])    # stands still when the camera does
         s = np.concatenate([[0.0], np.cumsum(v[:-1])])
         ds = 0.05
         grid = np.arange(0.0, s[-1] + 2 * ds, ds)
@@ -363,12 +376,12 @@ class _StreetWorld:
         trap = lambda f: np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * ds)])
         x, z = np.interp(s, grid, trap(np.sin(psi_g))), np.interp(s, grid, trap(np.cos(psi_g)))
         psi = np.interp(s, grid, psi_g)
-        pitch, roll, dh = _eval_waves(wp, k), _eval_waves(wr, k), _eval_waves(wh, k)
+        pitch, roll, dh = _eval_waves(wp, clock), _eval_waves(wr, clock), _eval_waves(wh, clock)
         T = np.tile(np.eye(4), (n, 1, 1))
         for i in range(n):
             T[i, :3, :3] = _rot(1, psi[i]) @ _rot(0, pitch[i]) @ _rot(2, roll[i])
             T[i, :3, 3] = (x[i], dh[i], z[i])
-        self._T_ext, self._z_ext, self._v_ext = T, z, v
+        self._T_ext, self._z_ext, self._v_ext, self._clock = T, z, v, clock
         self.street_poses = T[:self.n_frames]                     # camera -> street frame
         self.poses = np.linalg.inv(T[0])[None] @ self.street_poses  # camera -> world (= camera 0), KITTI
         self.speed, self.z_cam = v[:self.n_frames], z[:self.n_frames]
@@ -442,9 +455,12 @@ class _StreetMovers(_StreetWorld):
         on_road = lambda boxes: [((b[0], b[1], b[2] + Yg, b[3] + Yg, b[4], b[5]), m, c) for b, m, c in boxes]
         r = self._rng(6)
         lead = None
-        if r.random() < 0.7:
-            lead = zc + np.clip(_eval_waves(_waves(r, 2, (60, 160), 9.0), k) + r.uniform(14, 22), 8.0, 40.0)
-            x = _eval_waves(_waves(r, 2, (25, 60), 0.7), k)
+        if self.follow:                          # the follower ahead takes the lead car's place
+            lead = zc + self._follow_ahead + 8.0                    # (crossing cyclists keep clear of it)
+        elif r.random() < 0.7:
+            t = self._clock                      # = k, unless a speed profile stops the camera (and the lead car)
+            lead = zc + np.clip(_eval_waves(_waves(r, 2, (60, 160), 9.0), t) + r.uniform(14, 22), 8.0, 40.0)
+            x = _eval_waves(_waves(r, 2, (25, 60), 0.7), t)
             self.movers.append(dict(boxes=on_road(_car(r.uniform(4.0, 4.7), _CAR_COLOURS[r.integers(8)], 1)),
                                     x=x, z=lead, off=r.uniform(0, 255)))
         r = self._rng(7)
@@ -452,7 +468,8 @@ class _StreetMovers(_StreetWorld):
         gap = math.ceil(12.0 / (v_on + 0.5))                      # frames between two meetings
         km = -20.0 + r.uniform(0, 30)
         lane = self.x_lc / 2 + 0.2
-        while km < self.n_frames + 150:                           # meets the camera at frame km
+        while km < self.n_frames + 150 and not self.follow:       # meets the camera at frame km; with
+                                                                  # followers the left lane is theirs
             zm = float(np.interp(km, k, zc)) if km >= 0 else zc[0] + km * self._v_ext[0]
             x = lane + r.uniform(-0.2, 0.2) + _eval_waves(_waves(r, 2, (20, 50), 0.4), k)
             self.movers.append(dict(boxes=on_road(_car(r.uniform(3.9, 4.8), _CAR_COLOURS[r.integers(8)], -1)),
@@ -693,6 +710,84 @@ class _StreetShading(_StreetMovers):
                + doorm[:, None] * np.array([0.30, 0.20, 0.12], np.float32))
         return col.astype(np.float32)
 
+# %% ../nbs/05_synthetic.ipynb #86917983
+SPEED_PROFILES = ("stop", "slow")
+SLOW_FACTOR = 0.3                          # "slow": this fraction of the normal speed
+STOP_AT, STOP_SHARE, RAMP_SHARE = 0.4, 0.2, 0.15   # "stop": stands from 40% of the frames for 20%, ramps of 15%
+
+def stop_segment(n_frames: int) -> tuple:
+    """(a0, a1, a2, a3) of the "stop" profile of `n_frames` frames: slows down on the steps [a0, a1), stands
+    on [a1, a2), speeds up on [a2, a3) (step k goes from frame k to k + 1); frames a1..a2 share one pose."""
+    stand, ramp = max(1, round(STOP_SHARE * n_frames)), max(1, round(RAMP_SHARE * n_frames))
+    a1 = max(ramp, round(STOP_AT * n_frames))
+    return a1 - ramp, a1, a1 + stand, a1 + stand + ramp
+
+def speed_factor(profile, n_frames: int, n: int | None = None) -> np.ndarray:
+    """The factor (n,) float64 on the camera's speed v_k (metres from frame k to k + 1) of a speed profile of a
+    sequence of `n_frames` frames: None: 1; "slow": `SLOW_FACTOR`; "stop": 1, a raised-cosine ramp down, 0
+    (the standstill), the ramp up, 1 (`stop_segment`). `n` steps (default n_frames; the path goes on past
+    the last frame)."""
+    n = n_frames if n is None else int(n)
+    if profile is None: return np.ones(n)
+    if profile == "slow": return np.full(n, SLOW_FACTOR)
+    if profile != "stop": raise ValueError(f"speed_profile: expected None or one of {SPEED_PROFILES}, got {profile!r}")
+    a0, a1, a2, a3 = stop_segment(n_frames)
+    L = a1 - a0
+    down = 0.5 * (1 + np.cos(np.pi * np.arange(1, L + 1) / (L + 1)))
+    f = np.ones(max(n, a3))
+    f[a0:a1], f[a1:a2], f[a2:a3] = down, 0.0, down[::-1]
+    return f[:n]
+
+class _StreetFollowers(_StreetShading):
+    def _following_cars(self):
+        "The cars that move rigidly with the camera (`follow`): `self.followers`, a box table in the camera frame."
+        B = _BoxTable()
+        self._follow_ahead = 0.0
+        if self.follow:
+            r = self._rng(9)
+            self._follow_ahead = r.uniform(9.0, 14.0)              # centre of the car ahead, metres
+            spots = ((r.uniform(-0.15, 0.15), self._follow_ahead),                    # ahead, in the camera's lane
+                     (self.x_lc / 2 + 0.2 + r.uniform(-0.1, 0.1), r.uniform(5.0, 9.0)))  # in the left lane
+            for j, (x, z) in enumerate(spots):
+                L, col, off = r.uniform(4.0, 4.8), _CAR_COLOURS[r.integers(8)] * r.uniform(0.8, 1.1), r.uniform(0, 255)
+                for b, mat, c in _car(L, col, 1):
+                    B.add((b[0] + x, b[1] + x, b[2] + self.cam_h, b[3] + self.cam_h, b[4] + z, b[5] + z), mat, c,
+                          (0,) * 7 + (off,), j + 1)                # mover column: 1 + follower index
+        self.followers = B.table()
+
+    @property
+    def follower_ids(self) -> list:
+        "The `mover` indices of the following cars (after the other moving objects)."
+        return [len(self.movers) + j for j in range(int(self.followers[:, 18].max()))] if len(self.followers) else []
+
+    def _add_followers(self, zb, ib, rgb, mover_of_face, nb: int):
+        "Composite the followers onto a cast and shaded frame (the nearer wins); `rgb` in place. New zb, ib, mover_of_face."
+        fb = self.followers
+        zf, idf, D = raycast(np.eye(3), np.zeros(3), self.K_render, zb.shape, fb[:, :6], big=1500 * self.ss ** 2)
+        hit = (idf >= FACE0) & (zf < zb)
+        sel = np.flatnonzero(hit)
+        rgb.reshape(-1, 3)[sel] = self._shade_followers(zf.ravel()[sel], idf.ravel()[sel], D[:, sel], sel)
+        fmover = np.repeat(len(self.movers) + fb[:, 18].astype(np.int32) - 1, 6).astype(np.int32)
+        return (np.where(hit, zf, zb), np.where(hit, idf + np.int32(6 * nb), ib),
+                np.concatenate([mover_of_face, fmover]))
+
+    def _shade_followers(self, t, fid, D, sel):
+        "Linear RGB (n, 3) float32 of follower hits: depth t, face ids fid, camera-frame rays D (3, n), pixel indices sel."
+        fb = self.followers
+        fs = fid.astype(np.int64) - FACE0
+        box, ax, side = fs // 6, (fs % 6) // 2, fs % 2
+        bt = np.ascontiguousarray(fb.T.astype(np.float32))
+        mat = fb[box, 6].astype(np.int32)
+        dn = self._ray_norm[sel]
+        P = D * t                                                  # hit points in the camera frame
+        ifp = np.float32(self.K_render[0, 0]) * np.sqrt(np.abs(D[ax, np.arange(t.size)]) / dn) / (t * dn)
+        shade = (0.42 + 0.62 * np.maximum(np.where(side == 0, -1.0, 1.0) * self.sun[ax], 0.0)).astype(np.float32)
+        out = np.empty((t.size, 3), np.float32)
+        for m in np.unique(mat):
+            k = np.flatnonzero(mat == m)
+            out[k] = self._albedo(int(m), P[:, k], ax[k], ifp[k], _Cols(bt, box[k])) * shade[k, None]
+        return out
+
 # %% ../nbs/05_synthetic.ipynb #73207311
 @dataclass
 class SyntheticFrame:
@@ -705,13 +800,16 @@ class SyntheticFrame:
     index: int            # frame number in its sequence
     mover: np.ndarray     # (H, W) int32: index of the moving object seen at the pixel, -1 = none
 
-class SyntheticStreet(_StreetShading):
+class SyntheticStreet(_StreetFollowers):
     """One sequence of the synthetic driving world, rendered in memory.
 
     `SyntheticStreet(seed, sequence, n_frames, size=(H, W), ss=1, noise_std=0.01, exposure_jitter=0.02,
-    moving=True, blur=0.6)`: `ss` is the supersampling factor per axis (1: one ray per pixel, textures are
-    still footprint-filtered; 2: 2x2 rays per pixel, anti-aliased edges, about 4x slower); `moving=False`
-    leaves the independently moving objects out; `blur` is the lens blur (Gaussian sigma, output pixels).
+    moving=True, blur=0.6, speed_profile=None, follow=False)`: `ss` is the supersampling factor per axis (1: one
+    ray per pixel, textures are still footprint-filtered; 2: 2x2 rays per pixel, anti-aliased edges, about 4x
+    slower); `moving=False` leaves the independently moving objects out; `blur` is the lens blur (Gaussian
+    sigma, output pixels). Hard footage: `speed_profile` "stop" (slows to a standstill for 20% of the frames,
+    `stop_segment`) or "slow" (`SLOW_FACTOR` of the speed); `follow=True` adds two cars that move rigidly with
+    the camera (their pixels never move; marked moving, after the other movers in `mover`).
     Attributes: `K` (3, 3), `poses` (n_frames, 4, 4) camera -> world, `street_poses` (camera -> street).
     `render(i)` gives a `SyntheticFrame`."""
 
@@ -725,6 +823,7 @@ class SyntheticStreet(_StreetShading):
         rgb = self._shade(i, zb, ib, D, boxes).reshape(H * s, W * s, 3)
         mover_of_face = np.full(FACE0 + 6 * len(boxes), -1, np.int32)
         mover_of_face[FACE0:] = np.repeat(boxes[:, 18].astype(np.int32) - 1, 6)
+        if len(self.followers): zb, ib, mover_of_face = self._add_followers(zb, ib, rgb, mover_of_face, len(boxes))
         mover = mover_of_face[ib]
         depth = zb
         if s > 1:
@@ -765,10 +864,13 @@ class SyntheticStreet(_StreetShading):
         rays = _camera_rays(H, W, np.ascontiguousarray(self.K).tobytes())
         Xw = self.street_poses[i][:3, :3] @ (rays * frame.depth.reshape(1, -1)) + self.street_poses[i][:3, 3:]
         mid = frame.mover.ravel()
-        for j in np.unique(mid[mid >= 0]):
+        nm = len(self.movers)
+        for j in np.unique(mid[(mid >= 0) & (mid < nm)]):
             Xw[:, mid == j] += self.mover_offset(int(j), i, int(k))[:, None]
         Tk = np.linalg.inv(self.street_poses[k])
         Xk = Tk[:3, :3] @ Xw + Tk[:3, 3:]
+        fol = mid >= nm                           # followers: the same camera-frame point in every frame
+        Xk[:, fol] = rays[:, fol] * frame.depth.ravel()[fol]
         p = self.K @ Xk
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = (p[:2] / p[2:]).T.reshape(H, W, 2)
@@ -776,8 +878,10 @@ class SyntheticStreet(_StreetShading):
         return uv, Xk[2].reshape(H, W), valid.reshape(H, W)
 
 @functools.lru_cache(maxsize=8)
-def _street_cached(seed, sequence, n_frames, size, ss, noise_std, exposure_jitter, moving, blur):
-    return SyntheticStreet(seed, sequence, n_frames, size, ss, noise_std, exposure_jitter, moving, blur)
+def _street_cached(seed, sequence, n_frames, size, ss, noise_std, exposure_jitter, moving, blur, speed_profile=None,
+                   follow=False):
+    return SyntheticStreet(seed, sequence, n_frames, size, ss, noise_std, exposure_jitter, moving, blur,
+                           speed_profile, follow)
 
 def render_frame(i: int, seed: int = 0, sequence: int = 0, size=(128, 416), ss: int = 1, noise_std: float = 0.01,
                  exposure_jitter: float = 0.02, moving: bool = True, blur: float = 0.6) -> SyntheticFrame:
@@ -790,7 +894,8 @@ def render_frame(i: int, seed: int = 0, sequence: int = 0, size=(128, 416), ss: 
 
 # %% ../nbs/05_synthetic.ipynb #19a61411
 _FORMAT = "epipolar_sfm synthetic v1"
-_CONTENT_KEYS = ("seed", "size", "ss", "noise_std", "exposure_jitter", "moving", "blur")
+_CONTENT_KEYS = ("seed", "size", "ss", "noise_std", "exposure_jitter", "moving", "blur", "speed_profile", "follow")
+_HARD_DEFAULTS = dict(speed_profile=None, follow=False)   # written to synthetic.json only when not the default
 
 def calib_entries(K: np.ndarray, baseline: float = KITTI_BASELINE) -> dict:
     "The P0..P3 and Tr entries of a KITTI odometry `calib.txt` for one camera K (P0 = P2 = K[I|0], P1 = P3 at `baseline`)."
@@ -810,7 +915,8 @@ def _render_chunk(settings: dict, seq: int, n_frames: int, seq_dir: str, frames:
     A frame that fails to render is reported and the others go on; a failed write (OSError: a full disk)
     stops the run, naming the file (nothing is left under that name)."""
     world = _street_cached(settings["seed"], seq, n_frames, tuple(settings["size"]), settings["ss"],
-                           settings["noise_std"], settings["exposure_jitter"], settings["moving"], settings["blur"])
+                           settings["noise_std"], settings["exposure_jitter"], settings["moving"], settings["blur"],
+                           settings.get("speed_profile"), settings.get("follow", False))
     written, skipped, failures = [], [], []
     for i in frames:
         paths = _frame_paths(Path(seq_dir), i)
@@ -836,7 +942,8 @@ def _check_synthetic_args(out, n_sequences, n_frames, size, workers, **kw) -> tu
     out = Path(out)
     if out.exists() and not out.is_dir(): raise ValueError(f"out: expected a folder, got the file {out}")
     size = _check_size(size)
-    SyntheticStreet(kw["seed"], 0, 1, size, kw["ss"], kw["noise_std"], kw["exposure_jitter"], kw["moving"], kw["blur"])
+    SyntheticStreet(kw["seed"], 0, 1, size, kw["ss"], kw["noise_std"], kw["exposure_jitter"], kw["moving"], kw["blur"],
+                    kw.get("speed_profile"), kw.get("follow", False))
     return size
 
 def _remove_temporaries(seq_dir: Path):
@@ -847,10 +954,14 @@ def _remove_temporaries(seq_dir: Path):
 
 def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=(128, 416), seed: int = 0,
                            ss: int = 1, noise_std: float = 0.01, exposure_jitter: float = 0.02, moving: bool = True,
-                           blur: float = 0.6, workers: int = 1, overwrite: bool = False, progress: bool = True) -> dict:
+                           blur: float = 0.6, workers: int = 1, overwrite: bool = False, progress: bool = True,
+                           speed_profile: str | None = None, follow: bool = False) -> dict:
     """Render `n_sequences` sequences of `n_frames` frames into `out` in the KITTI odometry layout (plus
     `depth/` and `moving/`). Resumable: existing frames are kept unless `overwrite`. Returns a summary
     dict: out, written, skipped, failures (list of (sequence, frame, message)), seconds.
+
+    Hard footage: `speed_profile="stop"` (every sequence slows to a standstill for 20% of its frames and
+    drives on) or `"slow"` (0.3 of the speed); `follow=True` adds two cars that drive rigidly with the camera.
 
     `workers` > 1 renders in processes; where they cannot start (a script without the main guard, a sandbox)
     it warns once and renders here. Ctrl-C keeps every frame already written (rerun to resume); a failed
@@ -859,11 +970,14 @@ def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=
     stop_if_reimported()
     t0 = time.time()
     size = _check_synthetic_args(out, n_sequences, n_frames, size, workers, seed=seed, ss=ss, noise_std=noise_std,
-                                 exposure_jitter=exposure_jitter, moving=moving, blur=blur)
+                                 exposure_jitter=exposure_jitter, moving=moving, blur=blur,
+                                 speed_profile=speed_profile, follow=follow)
     out = Path(out)
     settings = dict(format=_FORMAT, seed=int(seed), size=list(size), ss=int(ss), noise_std=float(noise_std),
                     exposure_jitter=float(exposure_jitter), moving=bool(moving), blur=float(blur),
                     n_sequences=int(n_sequences), n_frames=int(n_frames))
+    hard = dict(speed_profile=speed_profile, follow=bool(follow))
+    settings.update({k: v for k, v in hard.items() if v != _HARD_DEFAULTS[k]})
     make_dir(out, "output folder")
     meta = out / "synthetic.json"
     if meta.exists() and not overwrite:
@@ -873,7 +987,9 @@ def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=
         except Exception as e:
             raise ValueError(f"{meta}: unreadable ({type(e).__name__}: {e}); delete it, or rerun with --overwrite "
                              "(overwrite=True from Python)") from None
-        diff = {k: (old.get(k), settings[k]) for k in _CONTENT_KEYS if old.get(k) != settings[k]}
+        get = lambda d, k: d.get(k, _HARD_DEFAULTS.get(k))
+        keys = _CONTENT_KEYS + (("n_frames",) if "stop" in (get(old, "speed_profile"), speed_profile) else ())
+        diff = {k: (get(old, k), get(settings, k)) for k in keys if get(old, k) != get(settings, k)}
         if diff:
             raise ValueError(f"{out}: holds a synthetic dataset made with other settings {diff} (old, new); use "
                              "another folder, or rerun with --overwrite to render it again (overwrite=True from Python)")
@@ -881,7 +997,8 @@ def make_synthetic_dataset(out, n_sequences: int = 2, n_frames: int = 100, size=
     jobs, seq_dirs = [], []
     for seq in range(n_sequences):
         seq_dir = out / "sequences" / f"{seq:02d}"
-        world = _street_cached(seed, seq, int(n_frames), size, ss, noise_std, exposure_jitter, moving, blur)
+        world = _street_cached(seed, seq, int(n_frames), size, ss, noise_std, exposure_jitter, moving, blur,
+                               speed_profile, bool(follow))
         write_calib_file(seq_dir / "calib.txt", calib_entries(world.K))
         with writing(seq_dir / "times.txt"):
             atomic_write_text(seq_dir / "times.txt", "".join(f"{0.1 * i:.6e}\n" for i in range(n_frames)))
@@ -946,13 +1063,18 @@ def cli_synth(argv: list[str] | None = None) -> int:
     p.add_argument("--exposure", type=float, default=0.02, help="per-frame exposure jitter (default 0.02)")
     p.add_argument("--blur", type=float, default=0.6, help="lens blur sigma in pixels (default 0.6)")
     p.add_argument("--no-moving", action="store_true", help="leave out the independently moving objects")
+    p.add_argument("--speed-profile", choices=SPEED_PROFILES, default=None,
+                   help="hard footage: 'stop' stands still for 20%% of the frames (a queue at a light), 'slow' drives at 0.3x")
+    p.add_argument("--follow", action="store_true",
+                   help="hard footage: two cars drive with the camera (ahead and beside), so their pixels never move")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--overwrite", action="store_true", help="re-render frames that exist")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     try:
         a = p.parse_args(argv)
         _check_synthetic_args(a.out, a.sequences, a.frames, a.size, a.workers, seed=a.seed, ss=a.ss, noise_std=a.noise,
-                              exposure_jitter=a.exposure, moving=not a.no_moving, blur=a.blur)
+                              exposure_jitter=a.exposure, moving=not a.no_moving, blur=a.blur,
+                              speed_profile=a.speed_profile, follow=a.follow)
     except ValueError as e:                       # a flag's value: a usage error, like argparse's own
         flag = {"n_sequences": "--sequences", "n_frames": "--frames", "workers": "--workers", "out": "--out",
                 "size": "--size", "ss": "--ss", "noise_std": "--noise", "exposure_jitter": "--exposure", "blur": "--blur"}
@@ -964,7 +1086,8 @@ def cli_synth(argv: list[str] | None = None) -> int:
     # bad data or environment (an output folder that cannot be created, a full disk, another dataset in --out):
     # ValueError / OSError, which `epipolar-sfm` prints as one line; Ctrl-C keeps the frames written
     s = make_synthetic_dataset(a.out, a.sequences, a.frames, a.size, a.seed, a.ss, a.noise, a.exposure,
-                               not a.no_moving, a.blur, a.workers, a.overwrite, progress=not a.quiet)
+                               not a.no_moving, a.blur, a.workers, a.overwrite, progress=not a.quiet,
+                               speed_profile=a.speed_profile, follow=a.follow)
     print(f"synth: {s['written']} frames written, {s['skipped']} already there, {len(s['failures'])} failed "
           f"in {s['seconds']} s -> {s['out']}")
     for seq, i, msg in s["failures"][:20]:

@@ -123,3 +123,22 @@ def test_longer_sequences_extend_shorter_ones(tmp_path):
     make_synthetic_dataset(tmp_path / "fresh", 1, 6, size=SIZE, progress=False)
     assert (tmp_path / "fresh/sequences/00/image_2/000002.png").read_bytes() == first
     assert np.loadtxt(out / "poses/00.txt").shape == (6, 12)
+
+
+def test_cli_renders_hard_footage(tmp_path):
+    "`--speed-profile stop --follow`: the camera stands still for a fifth of the frames; two cars never move in the image."
+    out = tmp_path / "hard"
+    r = subprocess.run(["epipolar-sfm", "synth", "--out", str(out), "--sequences", "1", "--frames", "10",
+                        "--size", "32x104", "--speed-profile", "stop", "--follow", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    a0, a1, a2, a3 = syn.stop_segment(10)
+    assert (a1, a2) == (4, 6)
+    poses = np.loadtxt(out / "poses/00.txt").reshape(10, 3, 4)
+    step = np.linalg.norm(np.diff(poses[:, :, 3], axis=0), axis=1)
+    assert step[a1:a2].max() < 1e-9 and step[:a1].min() > 0.01 and step[a2:].min() > 0.01
+    masks = [cv2.imread(str(out / f"sequences/00/moving/{i:06d}.png"), cv2.IMREAD_UNCHANGED) > 0 for i in range(10)]
+    # the followers' pixels stay: a big part of the moving mask is the same in every frame
+    assert np.logical_and.reduce(masks).sum() > 0.05 * masks[0].size
+    h = subprocess.run(["epipolar-sfm", "synth", "--help"], capture_output=True, text=True, timeout=120).stdout
+    assert "--speed-profile" in h and "--follow" in h and "queue at a light" in h
