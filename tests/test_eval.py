@@ -141,3 +141,251 @@ def test_the_command_line_entry_point(tiny_run):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Abs Rel" in r.stdout and "constant depth" in r.stdout
+
+
+# ---------------------------------------------------------------- own frames with depth/: against a float64 reimplementation
+
+GARG = (0.40810811, 0.99189189, 0.03594771, 0.96405229)      # rows y0, y1, columns x0, x1, as fractions of the gt map
+MEASURES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+def reference_predictions(model, frames, select) -> dict:
+    """{i: depth (h, w) float64 at the net's size} of the frames `select` of a sequence, independent of
+    epipolar_sfm.eval_depth: frames read with cv2 here and given to train.predict_depth at the net's size (uint8 RGB
+    resized with INTER_AREA, as evaluate_depth feeds the net; so predict_depth itself resizes nothing); a 2-view net
+    gets the previous frame, the next one for the first frame."""
+    import cv2
+    from epipolar_sfm.train import predict_depth
+    H, W = model.size
+    assert model.n_views == 2
+
+    def net_input(k):
+        bgr = cv2.imread(str(frames[k]), cv2.IMREAD_COLOR)
+        return cv2.resize(np.ascontiguousarray(bgr[..., ::-1]), (W, H), interpolation=cv2.INTER_AREA)
+
+    out = {}
+    for i in select:
+        d = predict_depth(model, net_input(i), net_input(i - 1 if i > 0 else i + 1)).astype(np.float64)
+        assert d.shape == (H, W)
+        out[i] = d
+    return out
+
+
+def reference_eval(preds, depths, scale, select, crop=None, min_depth=1e-3, max_depth=80.0, median_scaling=True):
+    """The protocol for own frames in float64 numpy: gt read with cv2 (PNG / scale, or .npy metres), the predicted
+    depth resized to the gt's size with cv2 INTER_LINEAR (depth, not disparity: eval_depth.resize_depth), pixels with
+    gt in (min_depth, max_depth) inside the crop, median scaled, clipped to the caps; the measures per image, averaged.
+    Returns (mean model measures, mean constant-depth measures, per-image rows, number of frames without gt)."""
+    import cv2
+
+    def measures(g, p):
+        t = np.maximum(g / p, p / g)
+        return dict(abs_rel=np.mean(np.abs(g - p) / g), sq_rel=np.mean((g - p) ** 2 / g), rmse=np.sqrt(np.mean((g - p) ** 2)),
+                    rmse_log=np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)),
+                    a1=np.mean(t < 1.25), a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3))
+
+    rows, const, missing = [], [], 0
+    for i in select:
+        if depths[i] is None:
+            missing += 1
+            continue
+        p = Path(depths[i])
+        if p.suffix == ".npy": gt = np.load(p).astype(np.float64)
+        else:
+            q = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            assert q.dtype == np.uint16
+            gt = q.astype(np.float64) / scale
+        gt[~np.isfinite(gt)] = 0
+        d = cv2.resize(preds[i], (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_LINEAR)
+        m = (gt > min_depth) & (gt < max_depth)
+        if crop == "garg":
+            y0, y1, x0, x1 = GARG
+            c = np.zeros_like(m)
+            c[int(y0 * gt.shape[0]):int(y1 * gt.shape[0]), int(x0 * gt.shape[1]):int(x1 * gt.shape[1])] = True
+            m &= c
+        g, pr = gt[m], d[m]
+        ratio = np.median(g) / np.median(pr) if median_scaling else 1.0
+        rows.append(measures(g, np.clip(pr * ratio, min_depth, max_depth)))
+        const.append(measures(g, np.clip(np.full_like(g, np.median(g)), min_depth, max_depth)))
+    mean = lambda rs: {k: float(np.mean([r[k] for r in rs])) for k in MEASURES}
+    return mean(rows), mean(const), rows, missing
+
+
+def rel_diffs(r, ref, cap=None):
+    "Relative differences of every measure (model, constant, per image) between evaluate_depth's result and the reference."
+    model, const, rows, missing = ref
+    res = r if cap is None else r["caps"][cap]
+    assert res["n_images"] == len(rows)
+    if cap is None: assert r["n_missing_gt"] == missing
+    pairs = [(res["model"][k], model[k]) for k in MEASURES] + [(res["constant"][k], const[k]) for k in MEASURES]
+    if cap is None: pairs += [(a[k], b[k]) for a, b in zip(r["per_image"], rows, strict=True) for k in MEASURES]
+    return [abs(a - b) / max(abs(b), 1e-12) for a, b in pairs]
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    "An untrained 2-view checkpoint (width 0.125, 64x208), made without training."
+    torch = pytest.importorskip("torch")
+    from epipolar_sfm.train import Nets, TrainConfig, load_checkpoint, save_checkpoint
+    torch.manual_seed(0)
+    cfg = TrainConfig(data="unused", net={"width": 0.125}, size=(64, 208))
+    dn, pn = cfg.variant_spec().net.build()
+    path = save_checkpoint(tmp_path_factory.mktemp("tiny") / "last.pt", Nets(dn, pn), cfg, step=0)
+    model = load_checkpoint(path)
+    assert model.n_views == 2
+    return path, model
+
+
+def _textured(rng, h, w, n, step):
+    import cv2
+    base = cv2.GaussianBlur(rng.random((h, w + step * n, 3)).astype(np.float32), (0, 0), 2)
+    base = ((base - base.min()) / np.ptp(base) * 255).astype(np.uint8)
+    return [np.ascontiguousarray(base[:, step * k:step * k + w]) for k in range(n)]
+
+
+@pytest.fixture(scope="module")
+def own_folder(tmp_path_factory):
+    "frames/000000..7.png (96x320) with depth/ in the KITTI format: sparse lidar-like; frame 5 lacks it, frame 6 is .npy."
+    import cv2
+    from epipolar_sfm.kitti import write_depth_png
+    root = tmp_path_factory.mktemp("own") / "drive"
+    (root / "frames").mkdir(parents=True)
+    (root / "depth").mkdir()
+    rng = np.random.default_rng(5)
+    for k, im in enumerate(_textured(rng, 96, 320, 8, 5)):
+        cv2.imwrite(str(root / "frames" / f"{k:06d}.png"), im[..., ::-1])
+        d = np.zeros((96, 320), np.float32)
+        lidar = rng.random((96, 320)) < 0.12
+        lidar[:35] = False
+        d[lidar] = (2 + 45 * np.linspace(0, 1, 96)[:, None] ** 2 + 2 * k + rng.normal(0, 1, (96, 320)))[lidar]
+        if k == 5: continue
+        if k == 6: np.save(root / "depth" / f"{k:06d}.npy", np.where(d > 0, d, np.nan).astype(np.float32))
+        else: write_depth_png(root / "depth" / f"{k:06d}.png", d)
+    return root
+
+
+@pytest.fixture(scope="module")
+def tum_folder(tmp_path_factory):
+    "A TUM RGB-D style recording: rgb/ and depth/ by timestamps (depth 4 ms later; none for frame 3), rgb.txt, depth.txt, x5000."
+    import cv2
+    root = tmp_path_factory.mktemp("tum") / "rgbd_dataset_fake"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    rng = np.random.default_rng(6)
+    t0, rgb, dep = 1305031102.175304, ["# timestamp filename"], ["# timestamp filename"]
+    for k, im in enumerate(_textured(rng, 120, 160, 6, 3)):
+        t = t0 + 0.0333 * k
+        cv2.imwrite(str(root / "rgb" / f"{t:.6f}.png"), im[..., ::-1])
+        rgb.append(f"{t:.6f} rgb/{t:.6f}.png")
+        if k == 3: continue
+        d = 0.6 + 4 * np.linspace(0, 1, 160)[None, :] + 0.8 * np.linspace(0, 1, 120)[:, None] + 0.1 * k
+        d[rng.random(d.shape) < 0.1] = 0
+        cv2.imwrite(str(root / "depth" / f"{t + 0.004:.6f}.png"), np.round(d * 5000).astype(np.uint16))
+        dep.append(f"{t + 0.004:.6f} depth/{t + 0.004:.6f}.png")
+    (root / "rgb.txt").write_text("\n".join(rgb) + "\n")
+    (root / "depth.txt").write_text("\n".join(dep) + "\n")
+    return root
+
+
+def test_kitti360_held_out_frames_match_a_float64_reimplementation(tiny_ckpt):
+    from epipolar_sfm.core import fixture
+    from epipolar_sfm.data import FrameFolder
+    root = fixture("kitti360_slice")
+    if root is None: pytest.skip("no shared/fixtures/kitti360_slice")
+    _, model = tiny_ckpt
+    seq = FrameFolder(root).sequences[0]
+    held_out = [seq.frame_ids.index(f"{n:010d}") for n in range(3035, 3050)]
+    r = evaluate_depth(model, root, frames="3035-3049", cache=False)
+    assert r["settings"]["layout"] == "folder" and r["settings"]["crop"] is None and r["settings"]["depth_scale"] == [256.0]
+    assert [row["name"] for row in r["per_image"]] == [f"kitti360_slice/frames/{n:010d}" for n in range(3035, 3050)]
+    assert all(20000 < row["n_pixels"] < 40000 for row in r["per_image"])      # sparse lidar: ~25k of 530k pixels
+    assert set(r["caps"]) == {"80", "50"}
+    preds = reference_predictions(model, seq.frames, held_out)
+    d = rel_diffs(r, reference_eval(preds, seq.depth, 256.0, held_out))
+    d += rel_diffs(r, reference_eval(preds, seq.depth, 256.0, held_out, max_depth=50.0), cap="50")
+    rg = evaluate_depth(model, root, frames=[f"{n:010d}" for n in range(3035, 3050)], crop="garg", median_scaling=False,
+                        extra_caps=(), cache=False)
+    d += rel_diffs(rg, reference_eval(preds, seq.depth, 256.0, held_out, crop="garg", median_scaling=False))
+    print(f"kitti360 3035-3049: max relative difference {max(d):.2e}")
+    assert max(d) < 1e-6
+
+
+def test_fabricated_kitti_format_folder_matches_a_float64_reimplementation(tiny_ckpt, own_folder):
+    from epipolar_sfm.data import FrameFolder
+    _, model = tiny_ckpt
+    seq = FrameFolder(own_folder, K=(100, 100, 160, 48)).sequences[0]
+    assert [p is None for p in seq.depth] == [False] * 5 + [True] + [False] * 2
+    r = evaluate_depth(model, own_folder, cache=False, batch_size=3)
+    assert (r["n_images"], r["n_missing_gt"], r["n_empty"]) == (7, 1, 0)
+    preds = reference_predictions(model, seq.frames, range(8))
+    d = rel_diffs(r, reference_eval(preds, seq.depth, 256.0, range(8)))
+    r2 = evaluate_depth(model, own_folder, frames="0-1,4-7", crop="garg", min_depth=1.0, max_depth=40.0, extra_caps=(),
+                        cache=False)
+    assert (r2["n_images"], r2["n_missing_gt"]) == (5, 1)
+    assert min(row["n_pixels"] for row in r2["per_image"]) > 300
+    d += rel_diffs(r2, reference_eval(preds, seq.depth, 256.0, [0, 1, 4, 5, 6, 7], crop="garg",
+                                      min_depth=1.0, max_depth=40.0))
+    print(f"fabricated KITTI-format folder: max relative difference {max(d):.2e}")
+    assert max(d) < 1e-6
+
+
+def test_tum_rgbd_folder_matches_a_float64_reimplementation(tiny_ckpt, tum_folder):
+    from epipolar_sfm.data import FrameFolder
+    _, model = tiny_ckpt
+    seq = FrameFolder(tum_folder, K=(500, 500, 80, 60)).sequences[0]
+    assert seq.depth_scale == 5000.0 and [p is None for p in seq.depth] == [False] * 3 + [True] + [False] * 2
+    r = evaluate_depth(model, tum_folder, max_depth=10.0, extra_caps=(), cache=False)
+    assert (r["n_images"], r["n_missing_gt"], r["settings"]["depth_scale"]) == (5, 1, [5000.0])
+    d = rel_diffs(r, reference_eval(reference_predictions(model, seq.frames, range(6)), seq.depth, 5000.0, range(6),
+                                    max_depth=10.0))
+    print(f"TUM RGB-D folder: max relative difference {max(d):.2e}")
+    assert max(d) < 1e-6
+    # a wrong scale changes the metric depths; median scaling makes the relative measures immune, the caps do not
+    r1000 = evaluate_depth(model, tum_folder, max_depth=10.0, extra_caps=(), depth_scale=1000, cache=False)
+    assert r1000["settings"]["depth_scale"] == [1000.0] and r1000["model"]["rmse"] != r["model"]["rmse"]
+
+
+def test_the_cli_on_a_frame_folder(tiny_ckpt, own_folder, tmp_path, capsys):
+    ckpt, model = tiny_ckpt
+    out = tmp_path / "eval"
+    assert cli_eval_depth([str(ckpt), "--data", str(own_folder), "--frames", "2-4", "7", "--crop", "garg",
+                           "--max-depth", "60", "--also-cap", "30", "--out-dir", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "(frames 2-4 7): 4 images; crop garg, 0.001-60 m, median scaled" in printed and "Abs Rel" in printed
+    saved = json.loads(next(out.glob("depth_*.json")).read_text())
+    assert saved["settings"]["frames"]["n"] == 4 and saved["settings"]["caps"] == [60.0, 30.0]
+    r = evaluate_depth(model, own_folder, frames=["2-4", "7"], crop="garg", max_depth=60, extra_caps=(30,), cache=False)
+    for k in METRICS:
+        assert saved["model"][k] == r["model"][k] and saved["caps"]["30"]["constant"][k] == r["caps"]["30"]["constant"][k]
+
+
+def test_frame_folder_errors_say_what_is_expected(tiny_ckpt, own_folder, tmp_path, capsys):
+    import cv2
+    ckpt, model = tiny_ckpt
+    plain = tmp_path / "some_folder"
+    plain.mkdir()
+    for k in range(3): cv2.imwrite(str(plain / f"{k:04d}.png"), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"some_folder: no depth/ ground truth beside the frames \(expected depth/<frame name>\.png"):
+        evaluate_depth(model, plain)
+    from epipolar_sfm.cli import main
+    assert main(["eval-depth", str(ckpt), "--data", str(plain), "--no-progress"]) == 1   # was: "some_folder is a folder folder"
+    err = capsys.readouterr().err
+    assert err.strip() == (f"epipolar-sfm eval-depth: {plain}: no depth/ ground truth beside the frames "
+                           "(expected depth/<frame name>.png in KITTI depth-PNG format, or .npy metres)"), err
+    (plain / "depth").mkdir()
+    np.save(plain / "depth" / "other.npy", np.ones((8, 8), np.float32))
+    with pytest.raises(ValueError, match="depth: no depth file named like the frames"):
+        evaluate_depth(model, plain)
+    with pytest.raises(ValueError, match="no frame named '12'"):
+        evaluate_depth(model, own_folder, frames="1-3,12")
+    with pytest.raises(ValueError, match="none of the 1 selected frames has a depth file"):
+        evaluate_depth(model, own_folder, frames="5", cache=False)
+    with pytest.raises(ValueError, match="pass frames="):
+        evaluate_depth(model, own_folder, files=["2011_09_26/x/image_02/data/0000000000.png"])
+    with pytest.raises(ValueError, match="crop"):
+        evaluate_depth(model, own_folder, crop="kitti")
+    sfm = tmp_path / "sfm"
+    sfm.mkdir()
+    (sfm / "train.txt").write_text("")
+    with pytest.raises(ValueError, match="SfMLearner-prepared folder"):
+        evaluate_depth(model, sfm)
