@@ -81,6 +81,19 @@ def _usage_error(self, message):
     "`ArgumentParser.error` while `main` runs a subcommand: one usage line, one error line, exit status 2."
     self.exit(2, f"{_one_line_usage(self)}\n{self.prog}: error: {' '.join(str(message).split())}\n")
 
+def _plain_bars():
+    """While a command runs, `tqdm.auto.tqdm` is `core.tqdm`: the same bar on a terminal, plain lines in a log file.
+    (The modules that import `tqdm.auto` inside their functions get it too; `core.tqdm` is the one to import.)"""
+    import contextlib
+    import tqdm.auto as auto
+    from epipolar_sfm.core import tqdm as bar
+    @contextlib.contextmanager
+    def patched():
+        old, auto.tqdm = auto.tqdm, bar
+        try: yield
+        finally: auto.tqdm = old
+    return patched()
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `epipolar-sfm`. Exit status: 0 ok, 1 failure, 2 usage (unknown command, bad flags), 130 Ctrl-C.
 
@@ -115,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import argparse
     plain_error = argparse.ArgumentParser.error
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _plain_bars():
         if not debug: warnings.showwarning = show_warning
         argparse.ArgumentParser.error = _usage_error        # every subcommand's flag errors: two short lines
         try:

@@ -6,16 +6,24 @@
 from __future__ import annotations
 
 import contextlib
+import errno
+import hashlib
 import os
+import socket
+import sys
 import tempfile
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm as _tqdm_auto
 
 # %% auto #0
-__all__ = ['finite_checks', 'check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'get_device', 'repo_root',
-           'shared_dir', 'fixture']
+__all__ = ['finite_checks', 'check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'file_sha256',
+           'atomic_write_verified', 'FolderBusy', 'folder_lock', 'tqdm', 'get_device', 'repo_root', 'shared_dir',
+           'fixture']
 
 # %% ../nbs/00_core.ipynb #37f5d2f7
 _FINITE_CHECKS = [True]
@@ -74,6 +82,112 @@ def atomic_write_bytes(path, data: bytes) -> Path:
 def atomic_write_text(path, text: str) -> Path:
     "Write `text` (UTF-8) to `path` atomically."
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+# %% ../nbs/00_core.ipynb #c0a1e002
+def file_sha256(path, chunk: int = 1 << 22) -> str:
+    "The hex SHA-256 of the file at `path`."
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for b in iter(lambda: f.read(chunk), b""): h.update(b)
+    return h.hexdigest()
+
+def atomic_write_verified(path, data: bytes) -> str:
+    """Write `data` to `path` atomically, flushed to disk and read back (size and SHA-256) before it replaces the old
+    file; returns the hex SHA-256. A file that does not read back as written raises OSError naming `path`."""
+    path = Path(path)
+    want = hashlib.sha256(data).hexdigest()
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data); f.flush(); os.fsync(f.fileno())
+        size, got = os.path.getsize(tmp), file_sha256(tmp)
+        if size != len(data) or got != want:
+            raise OSError(errno.EIO, f"the file read back ({size} bytes) is not the {len(data)} bytes written", str(path))
+    return want
+
+# %% ../nbs/00_core.ipynb #c0a1e005
+class FolderBusy(ValueError):
+    "Another process holds the folder's lock (`folder_lock`)."
+
+_HELD: dict = {}
+
+def _holder(text: str) -> str:
+    f = text.split()
+    return f"pid {f[0]} on {f[1]}, {' '.join(f[2:])}" if len(f) >= 2 else "pid unknown"
+
+@contextlib.contextmanager
+def folder_lock(folder, what: str = ""):
+    """Hold the lock of `folder` (created if missing) while the block runs: `FolderBusy` (one line naming the folder and
+    the holder's pid) if another live process holds it; a lock left by a dead process is taken over with a warning."""
+    folder = Path(folder)
+    key = str(folder.resolve())
+    if key in _HELD:                                  # re-entrant within this process
+        _HELD[key] += 1
+        try: yield
+        finally: _HELD[key] -= 1
+        return
+    try: import fcntl
+    except ImportError: yield; return                 # no flock (Windows): unlocked
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / ".lock"
+    fd = os.open(p, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try: fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise FolderBusy(f"{folder}: in use by another process ({_holder(p.read_text(errors='replace'))}; lock file "
+                             f"{p}); wait for it to end, or write into another folder") from None
+        old = os.pread(fd, 4096, 0).decode(errors="replace").strip()
+        if old: warnings.warn(f"{folder}: taking over the lock left by {_holder(old)}, which is no longer running")
+        me = f"{os.getpid()} {socket.gethostname()} {what or Path(sys.argv[0]).name} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
+        os.ftruncate(fd, 0); os.pwrite(fd, me.encode(), 0)
+        _HELD[key] = 1
+        try: yield
+        finally:
+            del _HELD[key]
+            os.ftruncate(fd, 0)                       # a clean exit leaves an empty lock file
+    finally:
+        os.close(fd)
+
+# %% ../nbs/00_core.ipynb #c0a1e009
+def _isatty(stream) -> bool:
+    try: return bool(stream.isatty())
+    except Exception: return False
+
+class tqdm(_tqdm_auto):
+    """`tqdm.auto.tqdm` on a terminal or in a notebook; when the stream is not a terminal (a log file), a plain line at
+    most every `log_percent` percent or `log_seconds` seconds, and at the end."""
+    log_percent, log_seconds = 10, 60.0
+
+    def __init__(self, *args, **kwargs):
+        stream = kwargs.get("file") or sys.stderr
+        self._plain = not _tqdm_auto.__module__.startswith("tqdm.notebook") and not _isatty(stream)
+        self._shown = (None, -1, 0.0)               # (n, percent step, time) of the last line printed
+        self._closing = False
+        if self._plain: kwargs["dynamic_ncols"] = False
+        super().__init__(*args, **kwargs)
+
+    def display(self, msg=None, pos=None):
+        if not self._plain: return super().display(msg, pos)
+        if msg == "": return False                  # a request to clear the bar: nothing to clear
+        d = self.format_dict
+        n, total, now = d["n"], d["total"], time.time()
+        step = int(100 * n / total // self.log_percent) if total else -1
+        last_n, last_step, last_t = self._shown
+        if n == last_n and (self._closing or step == last_step): return True
+        if not (self._closing or step > last_step or now - last_t >= self.log_seconds): return True
+        self.fp.write(self.format_meter(**{**d, "ncols": 0}).strip() + "\n")
+        self.fp.flush()
+        self._shown = (n, step, now)
+        return True
+
+    def clear(self, nolock=False):
+        if not self._plain: super().clear(nolock)
+
+    def close(self):
+        if self._plain and not self.disable:
+            self._closing = True
+            self.display()
+            self.leave = False                      # tqdm's own close would add a blank line
+        super().close()
 
 # %% ../nbs/00_core.ipynb #7f1612b8
 def get_device(device: str | torch.device | None = "auto") -> torch.device:

@@ -10,15 +10,19 @@ import contextlib
 import csv
 import dataclasses
 import hashlib
+import importlib
+import io
 import json
 import math
 import os
 import random
-import shutil
+import re
 import signal
 import sys
 import threading
 import time
+import tokenize
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,9 +34,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
-from tqdm.auto import tqdm
 
-from .core import atomic_path, atomic_write_text, finite_checks, get_device
+from .core import atomic_path, atomic_write_text, atomic_write_verified, finite_checks, folder_lock, get_device, tqdm
 from .data import KittiRaw, SnippetDataset, collate_snippets, depth_partner, detect_layout, open_dataset
 from .geometry import chain_poses, inverse_warp, pose_vec2mat
 from .kitti import read_image, write_poses
@@ -41,58 +44,59 @@ from .nets import NetConfig, Variant, depth_passes, variant
 
 # %% auto #0
 __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE_EXTS', 'TrainConfig', 'lr_at',
-           'resolve_precision', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'Nets', 'validate',
-           'save_checkpoint', 'read_checkpoint', 'RunLog', 'read_log', 'TrainingDiverged', 'train', 'TrainedModel',
-           'checkpoint_path', 'load_checkpoint', 'predict_depth_tensor', 'predict_depth', 'predict_pose',
-           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence',
-           'cli_predict']
+           'resolve_precision', 'Nets', 'save_checkpoint', 'read_checkpoint', 'TrainState', 'checkpoint_candidates',
+           'find_resume', 'restore', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'make_loader', 'build_nets',
+           'train_step', 'Checkpoints', 'validate', 'RunLog', 'read_log', 'Reporter', 'validation_stage',
+           'TrainingDiverged', 'train', 'TrainedModel', 'checkpoint_path', 'load_checkpoint', 'predict_depth_tensor',
+           'predict_depth', 'predict_pose', 'field_comments', 'train_arg_parser', 'config_from_args', 'cli_train',
+           'read_inputs', 'colorize', 'predict_sequence', 'cli_predict']
 
 # %% ../nbs/07_train.ipynb #db6cab84
 @dataclass
 class TrainConfig:
     """Everything a training run needs; saved complete as `runs/<name>/config.json`. The defaults are the paper's
     (Adam 2e-4, betas 0.9/0.999, batch 4, 416x128, 3-frame snippets, the variant's loss weights, ~26 epochs)."""
-    data: str | None = None            # dataset root: KITTI raw / odometry / SfMLearner folder / frame folder / synthetic world
-    layout: str = "auto"               # auto, raw, odometry, sfmlearner, folder
-    split: str = "eigen_zhou_train"    # raw: train on the targets of this split ("all": every frame)
-    sequences: list | None = None      # odometry: the sequences to train on (None: all)
-    val_data: str | None = None        # validation root (None: `val_split` of `data` for raw, else no validation)
-    val_split: str | None = None       # raw: e.g. "eigen_zhou_val"
-    val_max: int = 64                  # at most this many validation snippets (evenly spaced)
-    variant: str = "final"             # final, no-epi, single-view, first-order, sfmlearner, three-view, three-view-large
-    net: dict = field(default_factory=dict)    # overrides of the variant's NetConfig, e.g. {"width": 0.25}
-    loss: dict = field(default_factory=dict)   # overrides of the variant's LossConfig, e.g. {"epipolar_scale": 100}
-    size: tuple = (128, 416)           # (H, W) of the training snippets
-    batch_size: int = 4                # the global batch (split across DDP processes)
-    n_frames: int = 3                  # frames per snippet (target in the middle)
-    lr: float = 2e-4
-    betas: tuple = (0.9, 0.999)
-    weight_decay: float = 0.0
-    schedule: str = "constant"         # constant, cosine (to 0 at the last step), step (x lr_gamma every lr_step_every)
-    warmup_steps: int = 0              # linear warm-up from 0
-    lr_step_every: int = 10000
-    lr_gamma: float = 0.5
-    steps: int | None = None           # optimisation steps; None: `epochs` epochs
-    epochs: int = 26
-    seed: int = 0
-    workers: int = 2                   # DataLoader processes
+    data: str | None = None            # dataset folder: KITTI raw / odometry / SfMLearner folder / frame folder / synthetic world
+    layout: str = "auto"               # layout of `data`: auto (detected), raw, odometry, sfmlearner, folder
+    split: str = "eigen_zhou_train"    # KITTI raw: train on the targets of this split ("all": every frame)
+    sequences: list | None = None      # KITTI odometry: the sequences to train on, e.g. 00 01 (None: all)
+    val_data: str | None = None        # validation dataset folder (None: `val_split` of `data` for raw, else no validation)
+    val_split: str | None = None       # KITTI raw: the validation split of `data`, e.g. eigen_zhou_val
+    val_max: int = 64                  # validate on at most this many snippets (evenly spaced)
+    variant: str = "final"             # the paper's variant: final, no-epi, single-view, first-order, sfmlearner, three-view, three-view-large
+    net: dict = field(default_factory=dict)    # overrides of the variant's NetConfig, e.g. width=0.25 (channel multiplier)
+    loss: dict = field(default_factory=dict)   # overrides of the variant's LossConfig, e.g. epipolar_scale=100 lambda_smooth=0.1
+    size: tuple = (128, 416)           # height and width of the training snippets, pixels
+    batch_size: int = 4                # snippets per step, over all DDP processes together
+    n_frames: int = 3                  # frames per snippet, the target in the middle
+    lr: float = 2e-4                   # Adam's learning rate (the paper: 2e-4; the CPU presets: 1e-3)
+    betas: tuple = (0.9, 0.999)        # Adam's beta1 and beta2
+    weight_decay: float = 0.0          # Adam's L2 penalty on the weights
+    schedule: str = "constant"         # learning rate schedule: constant, cosine (to 0 at the last step), step (x lr_gamma every lr_step_every)
+    warmup_steps: int = 0              # steps of linear learning-rate warm-up from 0
+    lr_step_every: int = 10000         # schedule step: steps between two decays of the learning rate
+    lr_gamma: float = 0.5              # schedule step: factor of each decay
+    steps: int | None = None           # optimisation steps in all (None: `epochs` epochs)
+    epochs: int = 26                   # passes over the training snippets, when `steps` is None
+    seed: int = 0                      # seed of the initial weights, the data order and the augmentation
+    workers: int = 2                   # DataLoader processes that decode snippets (0: in this process)
     precision: str = "auto"            # auto (bf16 where measured faster: CUDA with bf16, CPUs with AVX-512 bf16/AMX), fp32, bf16, fp16
     memory_format: str = "auto"        # auto (NCHW: channels_last was never faster under bf16 on this CPU), nchw, channels_last
-    compile: bool = False              # torch.compile the networks
-    device: str = "auto"
-    augment: bool = True               # scale, crop, flip (K and E follow)
+    compile: bool = False              # torch.compile the networks (minutes of compilation first)
+    device: str = "auto"               # auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps
+    augment: bool = True               # random scale, crop and flip of the snippets (K and E follow)
     ckpt_every: int = 1000             # steps between checkpoints (also at every epoch's end and at the last step)
-    keep_last: int = 3                 # step checkpoints kept besides last.pt and best.pt
-    log_every: int = 10                # steps between log.csv rows
+    keep_last: int = 3                 # step_N.pt files kept besides last.pt and best.pt
+    log_every: int = 10                # steps between two log.csv rows
     val_every: int | None = None       # steps between validations (None: at every epoch's end)
-    max_bad_steps: int = 5             # this many non-finite steps in a row stop the run
-    grad_clip: float | None = None     # clip the global gradient norm
-    check_inputs: bool = False         # keep check_tensor's finiteness tests (host syncs) on the hot path
+    max_bad_steps: int = 5             # stop after this many steps in a row with a non-finite loss or gradient
+    grad_clip: float | None = None     # clip the global gradient norm to this value (None: no clipping)
+    check_inputs: bool = False         # keep the finiteness tests of every tensor on the hot path (a host sync each)
     deterministic: bool = False        # torch.use_deterministic_algorithms (CPU runs are reproducible without it)
-    tensorboard: str = "auto"          # auto (when installed), on, off
-    progress: bool = True              # the tqdm bar
-    out: str = "runs/default"          # the run folder
-    debug_nan_steps: list = field(default_factory=list)  # testing: the loss is made NaN at these attempts (1-based, skipped ones count)
+    tensorboard: str = "auto"          # TensorBoard logs in OUT/tb: auto (when installed), on, off
+    progress: bool = True              # the progress bar (plain lines every 10% when the output is not a terminal)
+    out: str = "runs/default"          # the run folder (config.json, log.csv, checkpoints/); rerun with it to resume
+    debug_nan_steps: list = field(default_factory=list)  # testing: make the loss NaN at these attempts (1-based, skipped ones count)
 
     def __post_init__(self):
         self.size, self.betas = tuple(int(s) for s in self.size), tuple(float(b) for b in self.betas)
@@ -176,6 +180,155 @@ def resolve_precision(cfg: TrainConfig, device: torch.device) -> str:
     return "fp32"
 
 
+# %% ../nbs/07_train.ipynb #deb88419
+class Nets(nn.Module):
+    "The depth and pose networks as one module (one DDP wrapper, one state): forward = the depth passes and the poses."
+    def __init__(self, depth_net: nn.Module, pose_net: nn.Module):
+        super().__init__()
+        self.depth_net, self.pose_net = depth_net, pose_net
+
+    def forward(self, tgt: torch.Tensor, srcs: torch.Tensor):
+        disps = depth_passes(self.depth_net, tgt, srcs)
+        poses = self.pose_net(torch.cat([tgt, *srcs.unbind(1)], 1))
+        return disps, poses
+
+def _to(batch: dict, device, memory_format) -> dict:
+    out = {}
+    for k, x in batch.items():
+        if torch.is_tensor(x):
+            x = x.to(device, non_blocking=True)
+            if x.dim() == 4 and x.is_floating_point() and memory_format is torch.channels_last:
+                x = x.contiguous(memory_format=torch.channels_last)
+        out[k] = x
+    return out
+
+def _autocast(device: torch.device, precision: str):
+    if precision == "fp32": return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16 if precision == "bf16" else torch.float16)
+
+
+# %% ../nbs/07_train.ipynb #2b36dccf
+CKPT_FORMAT = "epipolar_sfm.train/1"
+
+def _rng_state() -> dict:
+    st = np.random.get_state()
+    out = dict(torch=torch.get_rng_state(), numpy_keys=torch.from_numpy(st[1].astype(np.int64)),
+               numpy_pos=int(st[2]), python=list(map(int, random.getstate()[1])), python_pos=int(random.getstate()[2] or 0))
+    if torch.cuda.is_available(): out["cuda"] = torch.cuda.get_rng_state_all()
+    return out
+
+def _set_rng_state(st: dict):
+    torch.set_rng_state(st["torch"])
+    np.random.set_state(("MT19937", st["numpy_keys"].numpy().astype(np.uint32), st["numpy_pos"], 0, 0.0))
+    random.setstate((3, tuple(st["python"]), None if not st.get("python_pos") else st["python_pos"]))
+    if "cuda" in st and torch.cuda.is_available():
+        with contextlib.suppress(Exception): torch.cuda.set_rng_state_all(st["cuda"])
+
+def _checkpoint_bytes(nets, cfg: TrainConfig, opt=None, scaler=None, **state) -> bytes:
+    ck = dict(format=CKPT_FORMAT, config=cfg.to_dict(), variant=cfg.variant,
+              depth_net=nets.depth_net.state_dict(), pose_net=nets.pose_net.state_dict(),
+              optimizer=None if opt is None else opt.state_dict(),
+              scaler=None if scaler is None else scaler.state_dict(), rng=_rng_state(), **state)
+    buf = io.BytesIO()
+    torch.save(ck, buf)
+    return buf.getvalue()
+
+def save_checkpoint(path, nets, cfg: TrainConfig, opt=None, scaler=None, **state) -> Path:
+    """One file: config, both nets, optimizer, step, epoch, data position, RNG states (+ `state`); written whole, read
+    back and verified (size and SHA-256) before it replaces the old file (`core.atomic_write_verified`)."""
+    atomic_write_verified(path, _checkpoint_bytes(nets, cfg, opt, scaler, **state))
+    return Path(path)
+
+def read_checkpoint(path) -> dict:
+    "The dict stored by `save_checkpoint`; a clear error for a missing, truncated or foreign file."
+    path = Path(path)
+    if not path.is_file(): raise FileNotFoundError(f"{path}: no such checkpoint")
+    try: ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        why = re.split(r"(?<=\.)\s", (str(e).strip().splitlines() or ["empty file"])[0])[0][:160]   # its first sentence
+        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {why})") from None
+    if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
+        raise ValueError(f"{path}: not an epipolar_sfm checkpoint (expected format {CKPT_FORMAT})")
+    return ck
+
+
+# %% ../nbs/07_train.ipynb #e1700004
+@dataclass
+class TrainState:
+    "Where a run stands: what a checkpoint stores besides the networks, the optimizer and the RNG states."
+    step: int = 0                # optimisation steps done
+    epoch: int = 0
+    position: int = 0            # global batches of `epoch` consumed (skipped ones count)
+    best: dict | None = None     # the best validation so far: metric, value, step
+    bad_steps: int = 0           # non-finite steps in a row
+    attempt: int = 0             # steps tried, skipped ones included
+    elapsed_s: float = 0.0
+
+    @classmethod
+    def from_checkpoint(cls, ck: dict) -> "TrainState":
+        return cls(ck["step"], ck["epoch"], ck["position"], ck.get("best"), ck.get("bad_steps", 0),
+                   ck.get("attempt", ck["step"]), ck.get("elapsed_s", 0.0))
+
+def _check_resume(saved: TrainConfig, cfg: TrainConfig, run: Path):
+    a, b = saved.to_dict(), cfg.to_dict()
+    diff = [k for k in a if k not in RESUMABLE_FIELDS and a[k] != b.get(k)]
+    if diff:
+        raise ValueError(f"{run}: this run was started with other settings ({', '.join(f'{k}: {a[k]!r} -> {b[k]!r}' for k in diff)}); "
+                         f"resume it with the same settings (or --resume {run}), or train into another --out")
+
+def _ckpt_step(p: Path) -> int:
+    m = re.fullmatch(r"step_(\d+)\.pt", p.name)
+    return int(m.group(1)) if m else -1
+
+def checkpoint_candidates(ckdir) -> list:
+    "The checkpoints a resume may start from, newest first: `last.pt`, then the `step_<N>.pt` files by step."
+    ckdir = Path(ckdir)
+    steps = sorted(ckdir.glob("step_*.pt"), key=_ckpt_step, reverse=True)
+    return ([ckdir / "last.pt"] if (ckdir / "last.pt").is_file() else []) + [p for p in steps if _ckpt_step(p) >= 0]
+
+def find_resume(cfg: TrainConfig, rank: int = 0) -> dict | None:
+    """The checkpoint that training `cfg` continues from, or None for a new run: the newest readable one of
+    `checkpoints/last.pt` and the `step_<N>.pt` files. A damaged one (cut short by a full disk or a failed copy) is
+    moved aside to `checkpoints/damaged/` with a one-line warning (by rank 0; other ranks only skip it). The run's
+    settings must agree with `cfg`, except the `RESUMABLE_FIELDS`."""
+    run = Path(cfg.out); ckdir = run / "checkpoints"
+    found = checkpoint_candidates(ckdir)
+    if not found: return None
+    if (run / "config.json").exists(): _check_resume(TrainConfig.load(run / "config.json"), cfg, run)
+    damaged, good = [], None
+    for p in found:
+        try: ck = read_checkpoint(p)
+        except FileNotFoundError: continue                   # moved aside by rank 0 meanwhile
+        except ValueError as e:
+            damaged.append((p, str(e))); continue
+        _check_resume(TrainConfig.from_dict(ck["config"]), cfg, run)
+        good = p; break
+    else: ck = None
+    if good is not None and good.name == "last.pt":   # a step file newer than last.pt (its copy failed): that one
+        for p in found[1:]:
+            if _ckpt_step(p) <= ck["step"]: break
+            with contextlib.suppress(ValueError, FileNotFoundError):
+                ck, good = read_checkpoint(p), p; break
+    for p, why in damaged:
+        if rank != 0: continue
+        dst = ckdir / "damaged" / f"{p.name}.{time.strftime('%Y%m%d-%H%M%S')}"
+        dst.parent.mkdir(exist_ok=True)
+        os.replace(p, dst)
+        then = f"resuming from {good} (step {ck['step']})" if ck else "no readable checkpoint is left"
+        warnings.warn(f"{why}; moved aside to {dst}; {then}")
+    if ck is None:
+        raise ValueError(f"{ckdir}: no readable checkpoint (the damaged ones are in {ckdir / 'damaged'}); "
+                         f"train into another --out, or remove {ckdir} to start the run again")
+    return ck
+
+def restore(ck: dict, nets, opt, scaler=None) -> TrainState:
+    "Load a checkpoint's networks, optimizer (and fp16 scaler) and RNG states; its `TrainState`."
+    nets.depth_net.load_state_dict(ck["depth_net"]); nets.pose_net.load_state_dict(ck["pose_net"])
+    opt.load_state_dict(ck["optimizer"])
+    if scaler is not None and ck.get("scaler"): scaler.load_state_dict(ck["scaler"])
+    _set_rng_state(ck["rng"])
+    return TrainState.from_checkpoint(ck)
+
 # %% ../nbs/07_train.ipynb #419028a9
 class ResumableSampler(Sampler):
     """Per-epoch random order of `n` samples from (seed, epoch), sharded over `world` processes like
@@ -233,12 +386,24 @@ def _evenly(ds, k: int):
     if len(ds) <= k: return ds
     return Subset(ds, np.linspace(0, len(ds) - 1, k).round().astype(int).tolist())
 
-def build_datasets(cfg: TrainConfig) -> tuple:
-    "(training `SnippetDataset`, validation dataset or None) of `cfg`; clear errors for missing data or caches."
+def _left_out_line(ds) -> str | None:
+    "`SnippetDataset.summary_line()` where the dataset has it, else a line from its `excluded` counts (reason -> n), or None."
+    line = getattr(ds, "summary_line", None)
+    if callable(line): return line()
+    ex = getattr(ds, "excluded", None) or {}
+    n = sum(ex.values()) if isinstance(ex, dict) else 0
+    if not n: return None
+    return f"left out {n} of {n + len(ds)} snippets: " + ", ".join(f"{k} x{v}" for k, v in sorted(ex.items(), key=lambda kv: -kv[1]) if v)
+
+def build_datasets(cfg: TrainConfig, verbose: bool = True) -> tuple:
+    """(training `SnippetDataset`, validation dataset or None) of `cfg`; clear errors for missing data or caches. With
+    `verbose`, one line says how many snippets the training set left out and why (static camera, no five-point pose, ...)."""
     if not cfg.data: raise ValueError("data: expected a dataset folder (TrainConfig.data / --data)")
     ds = _open(cfg.data, cfg)
     targets = ds.targets(cfg.split) if isinstance(ds, KittiRaw) and cfg.split != "all" else None
     train_ds = SnippetDataset(ds, n_frames=cfg.n_frames, size=cfg.size, targets=targets, augment=cfg.augment)
+    line = _left_out_line(train_ds)
+    if verbose and line: print(line)
     if len(train_ds) < cfg.batch_size:
         raise ValueError(f"{cfg.data}: {len(train_ds)} training snippets, fewer than the batch size {cfg.batch_size}")
     val = None
@@ -251,32 +416,78 @@ def build_datasets(cfg: TrainConfig) -> tuple:
     return train_ds, (None if val is None or len(val) == 0 else _evenly(val, cfg.val_max))
 
 
-# %% ../nbs/07_train.ipynb #deb88419
-class Nets(nn.Module):
-    "The depth and pose networks as one module (one DDP wrapper, one state): forward = the depth passes and the poses."
-    def __init__(self, depth_net: nn.Module, pose_net: nn.Module):
-        super().__init__()
-        self.depth_net, self.pose_net = depth_net, pose_net
+# %% ../nbs/07_train.ipynb #e1700007
+def make_loader(train_ds, cfg: TrainConfig, rank: int = 0, world: int = 1, pin_memory: bool = False) -> tuple:
+    """`(ResumableSampler, DataLoader)` of the training set: this process's share of each global batch, `cfg.workers`
+    worker processes kept alive across epochs (`persistent_workers`). The sampler's epoch and start batch are read
+    when an epoch's iteration begins (`for b in loader`, after `sampler.set_epoch`), in this process, and each sample's
+    augmentation is seeded by its position, so persistent workers change nothing in what a step sees."""
+    sampler = ResumableSampler(len(train_ds), cfg.batch_size, cfg.seed, rank, world)
+    loader = DataLoader(SeededDataset(train_ds), batch_size=sampler.per_rank, sampler=sampler, num_workers=cfg.workers,
+                        collate_fn=collate_snippets, pin_memory=pin_memory, persistent_workers=cfg.workers > 0)
+    return sampler, loader
 
-    def forward(self, tgt: torch.Tensor, srcs: torch.Tensor):
-        disps = depth_passes(self.depth_net, tgt, srcs)
-        poses = self.pose_net(torch.cat([tgt, *srcs.unbind(1)], 1))
-        return disps, poses
+# %% ../nbs/07_train.ipynb #e170000a
+def build_nets(cfg: TrainConfig, device, distributed: bool = False) -> tuple:
+    """`(nets, optimizer, fp16 GradScaler or None)` of `cfg`, seeded by `cfg.seed` (torch, numpy, Python): the variant's
+    networks on `device` (SyncBatchNorm under DDP on CUDA, channels_last if asked) and Adam over their parameters."""
+    torch.manual_seed(cfg.seed); np.random.seed(cfg.seed % 2 ** 32); random.seed(cfg.seed)
+    nets = Nets(*cfg.variant_spec().net.build())
+    if distributed and device.type == "cuda": nets = nn.SyncBatchNorm.convert_sync_batchnorm(nets)   # BN over the global batch
+    nets.to(device)
+    if cfg.memory_format == "channels_last": nets.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam([p for p in nets.parameters() if p.requires_grad], lr=cfg.lr, betas=cfg.betas,
+                           weight_decay=cfg.weight_decay)
+    scaler = torch.amp.GradScaler(device.type) if resolve_precision(cfg, device) == "fp16" else None
+    return nets, opt, scaler
 
-def _to(batch: dict, device, memory_format) -> dict:
-    out = {}
-    for k, x in batch.items():
-        if torch.is_tensor(x):
-            x = x.to(device, non_blocking=True)
-            if x.dim() == 4 and x.is_floating_point() and memory_format is torch.channels_last:
-                x = x.contiguous(memory_format=torch.channels_last)
-        out[k] = x
-    return out
+def train_step(model, batch: dict, opt, loss_cfg: LossConfig, lr: float, precision: str = "fp32", scaler=None,
+               grad_clip: float | None = None, poison: bool = False) -> tuple:
+    """One optimisation attempt on `batch` (on the model's device): the depth passes and the poses under autocast, the
+    loss of eq. (8) in float32, backward, the global gradient norm (clipped at `grad_clip`) and one host sync to check
+    that loss and gradient are finite, then Adam at learning rate `lr`. Returns `(ok, loss terms)`; when not ok the
+    gradients are dropped and the weights are untouched. `poison` makes the loss NaN (testing)."""
+    params = [p for g in opt.param_groups for p in g["params"]]
+    for g in opt.param_groups: g["lr"] = lr
+    with _autocast(batch["tgt"].device, precision):
+        disps, poses = model(batch["tgt"], batch["srcs"])
+    loss, terms = total_loss(batch["tgt"], batch["srcs"], disps, poses.float(), batch["K"], batch["E"], batch["E_ok"], loss_cfg)
+    if poison: loss = loss * float("nan")
+    opt.zero_grad(set_to_none=True)
+    (scaler.scale(loss) if scaler is not None else loss).backward()
+    if scaler is not None: scaler.unscale_(opt)
+    gnorm = torch.nn.utils.clip_grad_norm_(params, grad_clip or float("inf"))
+    ok = bool(torch.isfinite(gnorm) & torch.isfinite(loss.detach()))   # one host sync per step
+    if not ok:
+        opt.zero_grad(set_to_none=True)
+        if scaler is not None: scaler.update()
+        return False, terms
+    if scaler is not None: scaler.step(opt); scaler.update()
+    else: opt.step()
+    return True, terms
 
-def _autocast(device: torch.device, precision: str):
-    if precision == "fp32": return contextlib.nullcontext()
-    return torch.autocast(device.type, dtype=torch.bfloat16 if precision == "bf16" else torch.float16)
+# %% ../nbs/07_train.ipynb #e170000d
+class Checkpoints:
+    """The `checkpoints/` folder of a run. `save` writes `last.pt`, then `step_<N>.pt` (and `best.pt` when the
+    validation improved) as files of their own, not links, so that one damaged file is never two; each is written
+    whole and read back before it replaces the old one. The newest `keep_last` step files are kept."""
+    def __init__(self, folder, keep_last: int = 3, active: bool = True):
+        self.folder, self.keep_last, self.active = Path(folder), keep_last, active
 
+    def save(self, nets, cfg: TrainConfig, opt, scaler, state: TrainState, val: dict | None = None) -> Path | None:
+        "Checkpoint `state` (after updating `state.best` from `val`); rank 0 only (`active`). Returns the step file."
+        if not self.active: return None
+        improved = False
+        if val is not None:
+            m = val[val["metric"]]
+            if state.best is None or m < state.best["value"]:
+                state.best, improved = dict(metric=val["metric"], value=m, step=state.step), True
+        data = _checkpoint_bytes(nets, cfg, opt, scaler, **dataclasses.asdict(state), val=val)
+        p = self.folder / f"step_{state.step:08d}.pt"
+        for q in [self.folder / "last.pt", p] + ([self.folder / "best.pt"] if improved else []):
+            atomic_write_verified(q, data)
+        for old in sorted(self.folder.glob("step_*.pt"), key=_ckpt_step)[:-self.keep_last]: old.unlink()
+        return p
 
 # %% ../nbs/07_train.ipynb #c2f05b9b
 @torch.no_grad()
@@ -323,53 +534,6 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
     if n: out.update({k: sums[k] / n for k in ("abs_rel", "rmse", "a1", "abs_rel_const")}, n_depth=n)
     out["metric"] = "abs_rel" if n else "photo"
     return out
-
-
-# %% ../nbs/07_train.ipynb #2b36dccf
-CKPT_FORMAT = "epipolar_sfm.train/1"
-
-def _rng_state() -> dict:
-    st = np.random.get_state()
-    out = dict(torch=torch.get_rng_state(), numpy_keys=torch.from_numpy(st[1].astype(np.int64)),
-               numpy_pos=int(st[2]), python=list(map(int, random.getstate()[1])), python_pos=int(random.getstate()[2] or 0))
-    if torch.cuda.is_available(): out["cuda"] = torch.cuda.get_rng_state_all()
-    return out
-
-def _set_rng_state(st: dict):
-    torch.set_rng_state(st["torch"])
-    np.random.set_state(("MT19937", st["numpy_keys"].numpy().astype(np.uint32), st["numpy_pos"], 0, 0.0))
-    random.setstate((3, tuple(st["python"]), None if not st.get("python_pos") else st["python_pos"]))
-    if "cuda" in st and torch.cuda.is_available():
-        with contextlib.suppress(Exception): torch.cuda.set_rng_state_all(st["cuda"])
-
-def save_checkpoint(path, nets: Nets, cfg: TrainConfig, opt=None, scaler=None, **state) -> Path:
-    "One file: config, both nets, optimizer, step, epoch, data position, RNG states (+ `state`); written atomically."
-    ck = dict(format=CKPT_FORMAT, config=cfg.to_dict(), variant=cfg.variant,
-              depth_net=nets.depth_net.state_dict(), pose_net=nets.pose_net.state_dict(),
-              optimizer=None if opt is None else opt.state_dict(),
-              scaler=None if scaler is None else scaler.state_dict(), rng=_rng_state(), **state)
-    with atomic_path(path, suffix=".pt") as tmp:
-        torch.save(ck, tmp)
-    return Path(path)
-
-def read_checkpoint(path) -> dict:
-    "The dict stored by `save_checkpoint`; a clear error for a missing, truncated or foreign file."
-    path = Path(path)
-    if not path.is_file(): raise FileNotFoundError(f"{path}: no such checkpoint")
-    try: ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
-    if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
-        raise ValueError(f"{path}: not an epipolar_sfm checkpoint (expected format {CKPT_FORMAT})")
-    return ck
-
-def _link_or_copy(src: Path, dst: Path):
-    "Point `dst` at the same file as `src` atomically (a hard link, else a copy)."
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    with contextlib.suppress(FileNotFoundError): tmp.unlink()
-    try: os.link(src, tmp)
-    except OSError: shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
 
 
 # %% ../nbs/07_train.ipynb #83b617d5
@@ -439,6 +603,74 @@ class _TB:
         if self.w is not None: self.w.close()
 
 
+# %% ../nbs/07_train.ipynb #e170000f
+class Reporter:
+    """What a run tells, from rank 0 (`active`; other ranks say nothing): `log.csv` rows (cut back to the resumed
+    step), TensorBoard scalars and images, and the progress bar with its messages (plain lines in a log file)."""
+    def __init__(self, run: Path, cfg: TrainConfig, total: int, state: TrainState, resumed: bool, active: bool = True):
+        self.active, self.t_start = active, time.time() - state.elapsed_s
+        self.log = RunLog(run / "log.csv", resume_step=state.step if resumed else 0) if active else None
+        self.tb = _TB(run, cfg.tensorboard) if active else None
+        self.bar = tqdm(total=total, initial=state.step, desc=f"train {cfg.variant}", disable=not (active and cfg.progress),
+                        dynamic_ncols=True)
+
+    def elapsed(self) -> float: return time.time() - self.t_start
+
+    def say(self, msg: str):
+        if self.active: self.bar.write(msg)
+
+    def train(self, state: TrainState, lr: float, sps: float, row: dict):
+        if not self.active: return
+        self.log.write(kind="train", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(), lr=lr, snippets_per_s=sps, **row)
+        self.tb.scalars(state.step, "train", dict(row, lr=lr, snippets_per_s=sps))
+        self.bar.set_postfix(loss=f"{row['total']:.4f}", photo=f"{row['photo']:.4f}", snip_s=f"{sps:.1f}")
+
+    def skip(self, state: TrainState, lr: float):
+        if not self.active: return
+        self.log.write(kind="skip", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(), lr=lr,
+                       message=f"non-finite loss or gradient ({state.bad_steps} in a row)")
+        self.say(f"step {state.step}: non-finite loss or gradient, step skipped ({state.bad_steps} in a row)")
+
+    def validation(self, state: TrainState, v: dict):
+        if not self.active: return
+        self.log.write(kind="val", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(),
+                       **{f"val_{k}": x for k, x in v.items() if k in ("abs_rel", "rmse", "a1", "abs_rel_const", "photo")})
+        self.tb.scalars(state.step, "val", v)
+        self.say(f"step {state.step}: validation " + ", ".join(f"{k} {v[k]:.4f}" for k in ("abs_rel", "abs_rel_const", "photo") if k in v))
+
+    def close(self):
+        self.bar.close()
+        if self.active: self.log.close(); self.tb.close()
+
+class _Meter:
+    "Loss terms and snippets summed between two log rows; `row` averages them (over the DDP processes too)."
+    def __init__(self): self.reset()
+    def reset(self): self.acc, self.n, self.snippets, self.t0 = {}, 0, 0, time.time()
+    def add(self, terms: dict, snippets: int):
+        for k, x in terms.items(): self.acc[k] = self.acc[k] + x if k in self.acc else x.clone()
+        self.n += 1; self.snippets += snippets
+    def row(self, distributed: bool, device, world: int) -> tuple:
+        "(mean terms, snippets/s) since the last row; every rank must call it under DDP (an all-reduce)."
+        now, keys = time.time(), sorted(self.acc)
+        vals = torch.stack([self.acc[k].float() for k in keys]) / self.n
+        if distributed:
+            vals = vals.to(device); dist.all_reduce(vals); vals = vals / world
+        out = dict(zip(keys, vals.tolist())), self.snippets / max(now - self.t0, 1e-9)
+        self.reset(); self.t0 = now
+        return out
+
+# %% ../nbs/07_train.ipynb #e1700010
+def validation_stage(nets, val_ds, cfg: TrainConfig, device, precision: str, state: TrainState, report: Reporter,
+                     batch: dict | None = None) -> dict | None:
+    """Validate at `state.step` (rank 0, when there is a validation set) and report it: a log row, TensorBoard (with
+    the images of `batch`, a training batch) and a line under the bar. Returns the metrics (None when skipped), which
+    `Checkpoints.save` uses to keep `best.pt`."""
+    if not report.active or val_ds is None: return None
+    v = validate(nets, val_ds, cfg, device, precision)
+    report.validation(state, v)
+    if batch is not None: report.tb.images(state.step, nets, batch, cfg, device, precision)
+    return v
+
 # %% ../nbs/07_train.ipynb #22926a14
 class TrainingDiverged(RuntimeError):
     "Raised when `max_bad_steps` steps in a row had a non-finite loss or gradient."
@@ -446,13 +678,6 @@ class TrainingDiverged(RuntimeError):
 def _dist_env() -> tuple:
     "(rank, world size, local rank) from torchrun's environment."
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
-
-def _check_resume(saved: TrainConfig, cfg: TrainConfig, run: Path):
-    a, b = saved.to_dict(), cfg.to_dict()
-    diff = [k for k in a if k not in RESUMABLE_FIELDS and a[k] != b.get(k)]
-    if diff:
-        raise ValueError(f"{run}: this run was started with other settings ({', '.join(f'{k}: {a[k]!r} -> {b[k]!r}' for k in diff)}); "
-                         f"resume it with the same settings (or --resume {run}), or train into another --out")
 
 class _StopFlag:
     "SIGINT sets a flag: the step in progress finishes, a checkpoint is written, then KeyboardInterrupt is raised."
@@ -469,167 +694,106 @@ class _StopFlag:
 
 
 # %% ../nbs/07_train.ipynb #b5d697a4
-def train(cfg: TrainConfig, return_nets: bool = False):
-    """Train `cfg.variant` on `cfg.data`; returns the run folder (and the trained `Nets` if `return_nets`). Rerunning with the same `cfg.out` resumes exactly from
-    `checkpoints/last.pt`. Under `torchrun` (WORLD_SIZE > 1) it trains with DDP: the global batch is split across the
-    processes, rank 0 logs, validates and writes checkpoints."""
+def _start_distributed(cfg: TrainConfig) -> tuple:
+    "(rank, world, device) of this process; under torchrun the process group is started (NCCL on CUDA, else gloo)."
     rank, world, local_rank = _dist_env()
-    distributed = world > 1
-    if distributed and not dist.is_initialized():
+    if world > 1 and not dist.is_initialized():
         dev0 = get_device(cfg.device)
         if dev0.type == "cuda": torch.cuda.set_device(local_rank)
         dist.init_process_group("nccl" if dev0.type == "cuda" else "gloo")
     device = get_device(cfg.device)
-    if device.type == "cuda" and distributed: device = torch.device("cuda", local_rank)
-    run = Path(cfg.out); ckdir = run / "checkpoints"
-    resume = None
-    if (ckdir / "last.pt").exists():
-        if (run / "config.json").exists(): _check_resume(TrainConfig.load(run / "config.json"), cfg, run)
-        resume = read_checkpoint(ckdir / "last.pt")
-        _check_resume(TrainConfig.from_dict(resume["config"]), cfg, run)
-    if rank == 0:
+    if device.type == "cuda" and world > 1: device = torch.device("cuda", local_rank)
+    return rank, world, device
+
+def train(cfg: TrainConfig, return_nets: bool = False):
+    """Train `cfg.variant` on `cfg.data`; returns the run folder (and the trained `Nets` if `return_nets`). Rerunning
+    with the same `cfg.out` resumes exactly from the newest readable checkpoint. One process at a time writes a run
+    folder (`core.folder_lock`). Under `torchrun` (WORLD_SIZE > 1) it trains with DDP: the global batch is split
+    across the processes, rank 0 logs, validates and writes checkpoints."""
+    rank, world, device = _start_distributed(cfg)
+    with folder_lock(cfg.out, "epipolar-sfm train") if rank == 0 else contextlib.nullcontext():
+        out = _train(cfg, rank, world, device)
+    return out if return_nets else out[0]
+
+def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
+    distributed, is0 = world > 1, rank == 0
+    run = Path(cfg.out)
+    resume = find_resume(cfg, rank)                                         # 1. resume
+    if is0:
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run / "config.json", json.dumps(cfg.to_dict(), indent=1) + "\n")
     if cfg.deterministic: torch.use_deterministic_algorithms(True, warn_only=True)
-    train_ds, val_ds = build_datasets(cfg)
-    spec = cfg.variant_spec()
-    torch.manual_seed(cfg.seed); np.random.seed(cfg.seed % 2 ** 32); random.seed(cfg.seed)
-    depth_net, pose_net = spec.net.build()
-    nets = Nets(depth_net, pose_net)
-    precision = resolve_precision(cfg, device)
+    train_ds, val_ds = build_datasets(cfg)                                  # 2. data
+    spec, precision = cfg.variant_spec(), resolve_precision(cfg, device)
     mf = torch.channels_last if cfg.memory_format == "channels_last" else None
-    if distributed and device.type == "cuda": nets = nn.SyncBatchNorm.convert_sync_batchnorm(nets)   # BN over the global batch
-    nets.to(device)
-    if mf is not None: nets.to(memory_format=mf)
-    params = [p for p in nets.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
-    scaler = torch.amp.GradScaler(device.type) if precision == "fp16" else None
-    sampler = ResumableSampler(len(train_ds), cfg.batch_size, cfg.seed, rank, world)
+    nets, opt, scaler = build_nets(cfg, device, distributed)                # 3. the networks (seeded), the optimizer
+    sampler, loader = make_loader(train_ds, cfg, rank, world, pin_memory=device.type == "cuda")
     total = cfg.steps or cfg.epochs * sampler.steps_per_epoch
-    step, epoch, position, best, bad, elapsed0, attempt = 0, 0, 0, None, 0, 0.0, 0
-    if resume is not None:
-        nets.depth_net.load_state_dict(resume["depth_net"]); nets.pose_net.load_state_dict(resume["pose_net"])
-        opt.load_state_dict(resume["optimizer"])
-        if scaler is not None and resume.get("scaler"): scaler.load_state_dict(resume["scaler"])
-        step, epoch, position = resume["step"], resume["epoch"], resume["position"]
-        best, bad, elapsed0 = resume.get("best"), resume.get("bad_steps", 0), resume.get("elapsed_s", 0.0)
-        attempt = resume.get("attempt", step)
-        _set_rng_state(resume["rng"])
-    model = DDP(nets, device_ids=[local_rank] if device.type == "cuda" else None) if distributed else nets
+    st = restore(resume, nets, opt, scaler) if resume is not None else TrainState()
+    model = DDP(nets, device_ids=[device.index] if device.type == "cuda" else None) if distributed else nets
     fwd = torch.compile(model) if cfg.compile else model
-    loader = DataLoader(SeededDataset(train_ds), batch_size=sampler.per_rank, sampler=sampler, num_workers=cfg.workers,
-                        collate_fn=collate_snippets, pin_memory=device.type == "cuda", persistent_workers=False)
-    is0 = rank == 0
-    log = RunLog(run / "log.csv", resume_step=step if resume is not None else 0) if is0 else None
-    tb = _TB(run, cfg.tensorboard) if is0 else None
-    bar = tqdm(total=total, initial=step, desc=f"train {cfg.variant}", disable=not (is0 and cfg.progress), dynamic_ncols=True)
-    t_start, acc, n_acc, snip, t_log = time.time() - elapsed0, {}, 0, 0, time.time()
-    last_batch = None
-
-    def checkpoint(val=None):
-        nonlocal best
-        if not is0: return
-        improved = False
-        if val is not None:
-            m = val[val["metric"]]
-            if best is None or m < best["value"]: best, improved = dict(metric=val["metric"], value=m, step=step), True
-        p = save_checkpoint(ckdir / f"step_{step:08d}.pt", nets, cfg, opt, scaler, step=step, epoch=epoch, position=position,
-                            best=best, bad_steps=bad, attempt=attempt, elapsed_s=time.time() - t_start, val=val)
-        _link_or_copy(p, ckdir / "last.pt")
-        if improved: _link_or_copy(p, ckdir / "best.pt")
-        for old in sorted(ckdir.glob("step_*.pt"))[:-cfg.keep_last]: old.unlink()
-
-    def run_validation():
-        if not is0 or val_ds is None: return None
-        v = validate(nets, val_ds, cfg, device, precision)
-        log.write(kind="val", step=step, epoch=epoch, elapsed_s=time.time() - t_start, **{f"val_{k}": x for k, x in v.items()
-                  if k in ("abs_rel", "rmse", "a1", "abs_rel_const", "photo")})
-        tb.scalars(step, "val", v)
-        if last_batch is not None: tb.images(step, nets, last_batch, cfg, device, precision)
-        bar.write(f"step {step}: validation " + ", ".join(f"{k} {v[k]:.4f}" for k in ("abs_rel", "abs_rel_const", "photo") if k in v))
-        return v
-
+    ckpts = Checkpoints(run / "checkpoints", cfg.keep_last, active=is0)   # 4. checkpoints
+    report = Reporter(run, cfg, total, st, resumed=resume is not None, active=is0)
+    meter, last_batch = _Meter(), None
     nets.train()
-    if resume is None and val_ds is not None and step < total: run_validation()   # the untrained networks, step 0
+    if resume is None and val_ds is not None and st.step < total:         # 5. validation of the untrained networks
+        validation_stage(nets, val_ds, cfg, device, precision, st, report)
     try:
         with _StopFlag() as stop, finite_checks(cfg.check_inputs):
-            while step < total:
-                sampler.set_epoch(epoch, position)
+            while st.step < total:
+                sampler.set_epoch(st.epoch, st.position)
                 try:
                     for b in loader:
-                        position += 1
+                        st.position += 1
                         if b is None: continue
-                        b = _to(b, device, mf)
-                        last_batch = b
-                        lr = lr_at(cfg, step, total)
-                        for g in opt.param_groups: g["lr"] = lr
-                        with _autocast(device, precision):
-                            disps, poses = fwd(b["tgt"], b["srcs"])
-                        loss, terms = total_loss(b["tgt"], b["srcs"], disps, poses.float(), b["K"], b["E"], b["E_ok"], spec.loss)
-                        attempt += 1
-                        if attempt in cfg.debug_nan_steps: loss = loss * float("nan")
-                        opt.zero_grad(set_to_none=True)
-                        (scaler.scale(loss) if scaler is not None else loss).backward()
-                        if scaler is not None: scaler.unscale_(opt)
-                        gnorm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip or float("inf"))
-                        ok = bool(torch.isfinite(gnorm) & torch.isfinite(loss.detach()))   # one host sync per step
+                        b = last_batch = _to(b, device, mf)
+                        lr = lr_at(cfg, st.step, total)
+                        st.attempt += 1
+                        ok, terms = train_step(fwd, b, opt, spec.loss, lr, precision, scaler, cfg.grad_clip,
+                                               poison=st.attempt in cfg.debug_nan_steps)
                         if not ok:
-                            bad += 1
-                            opt.zero_grad(set_to_none=True)
-                            if scaler is not None: scaler.update()
-                            if is0:
-                                log.write(kind="skip", step=step, epoch=epoch, elapsed_s=time.time() - t_start, lr=lr,
-                                          message=f"non-finite loss or gradient ({bad} in a row)")
-                                bar.write(f"step {step}: non-finite loss or gradient, step skipped ({bad} in a row)")
-                            if bad >= cfg.max_bad_steps:
-                                kept = (f"the last good checkpoint is {ckdir / 'last.pt'}" if (ckdir / "last.pt").exists()
+                            st.bad_steps += 1
+                            report.skip(st, lr)
+                            if st.bad_steps >= cfg.max_bad_steps:
+                                kept = (f"the last good checkpoint is {ckpts.folder / 'last.pt'}" if (ckpts.folder / "last.pt").exists()
                                         else "no checkpoint was written yet")
-                                raise TrainingDiverged(f"step {step}: {bad} steps in a row with a non-finite loss or gradient; {kept}")
+                                raise TrainingDiverged(f"step {st.step}: {st.bad_steps} steps in a row with a non-finite loss or gradient; {kept}")
                             continue
-                        bad = 0
-                        if scaler is not None: scaler.step(opt); scaler.update()
-                        else: opt.step()
-                        step += 1
-                        n_b = b["tgt"].shape[0] * world
-                        snip += n_b
-                        for k, x in terms.items(): acc[k] = acc[k] + x if k in acc else x.clone()
-                        n_acc += 1
-                        if step % cfg.log_every == 0 or step == total:      # every rank: the terms are all-reduced
-                            now = time.time()
-                            keys = sorted(acc)
-                            vals = torch.stack([acc[k].float() for k in keys]) / n_acc
-                            if distributed:
-                                vals = vals.to(device); dist.all_reduce(vals); vals = vals / world
-                            row = dict(zip(keys, vals.tolist()))
-                            sps = snip / max(now - t_log, 1e-9)
-                            if is0:
-                                log.write(kind="train", step=step, epoch=epoch, elapsed_s=now - t_start, lr=lr, snippets_per_s=sps, **row)
-                                tb.scalars(step, "train", dict(row, lr=lr, snippets_per_s=sps))
-                                bar.set_postfix(loss=f"{row['total']:.4f}", photo=f"{row['photo']:.4f}", snip_s=f"{sps:.1f}")
-                            acc, n_acc, snip, t_log = {}, 0, 0, now
-                        bar.update(1)
+                        st.bad_steps, st.step = 0, st.step + 1
+                        meter.add(terms, b["tgt"].shape[0] * world)
+                        if st.step % cfg.log_every == 0 or st.step == total:  # every rank: the terms are all-reduced
+                            row, sps = meter.row(distributed, device, world)
+                            report.train(st, lr, sps, row)
+                        report.bar.update(1)
                         if stop.set: raise KeyboardInterrupt
-                        if step >= total: break
-                        if cfg.val_every and step % cfg.val_every == 0: checkpoint(run_validation())
-                        elif step % cfg.ckpt_every == 0: checkpoint()
+                        if st.step >= total: break
+                        if cfg.val_every and st.step % cfg.val_every == 0:
+                            _save(ckpts, nets, cfg, opt, scaler, st, report,
+                                  validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
+                        elif st.step % cfg.ckpt_every == 0: _save(ckpts, nets, cfg, opt, scaler, st, report)
                     else:
-                        epoch, position = epoch + 1, 0      # the epoch is complete
-                        checkpoint(run_validation())
+                        st.epoch, st.position = st.epoch + 1, 0           # the epoch is complete
+                        _save(ckpts, nets, cfg, opt, scaler, st, report,
+                              validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
                         continue
-                except RuntimeError as e:                 # DataLoader workers die on Ctrl-C
+                except RuntimeError as e:                                 # DataLoader workers die on Ctrl-C
                     if stop.set: raise KeyboardInterrupt from e
                     raise
-                if position >= sampler.steps_per_epoch: epoch, position = epoch + 1, 0
-                checkpoint(run_validation())              # the last step
+                if st.position >= sampler.steps_per_epoch: st.epoch, st.position = st.epoch + 1, 0
+                _save(ckpts, nets, cfg, opt, scaler, st, report,          # the last step
+                      validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
     except KeyboardInterrupt:
-        if is0 and step > 0: checkpoint()
-        if is0: bar.write(f"interrupted at step {step}; checkpoint {ckdir / 'last.pt'}; rerun the same command to resume")
+        if is0 and st.step > 0: _save(ckpts, nets, cfg, opt, scaler, st, report)
+        report.say(f"interrupted at step {st.step}; checkpoint {ckpts.folder / 'last.pt'}; rerun the same command to resume")
         raise
     finally:
-        bar.close()
-        if is0: log.close(); tb.close()
+        report.close()
     if distributed: dist.barrier()
-    return (run, nets) if return_nets else run
+    return run, nets
+
+def _save(ckpts: Checkpoints, nets, cfg, opt, scaler, st: TrainState, report: Reporter, val=None):
+    st.elapsed_s = report.elapsed()
+    ckpts.save(nets, cfg, opt, scaler, st, val)
 
 
 # %% ../nbs/07_train.ipynb #9d9af5ca
@@ -759,6 +923,19 @@ def predict_pose(model_or_ckpt, frames) -> np.ndarray:
 
 
 # %% ../nbs/07_train.ipynb #573e3e59
+def field_comments(cls) -> dict:
+    "`{field: the comment at the end of its line}` in the source of dataclass `cls`: TrainConfig's are the help of its flags."
+    import inspect
+    try: src = inspect.getsource(cls)
+    except (OSError, TypeError):                        # defined in a notebook cell: read the exported module's class
+        src = inspect.getsource(getattr(importlib.import_module("epipolar_sfm.train"), cls.__name__))
+    names, at, out = {f.name for f in dataclasses.fields(cls)}, {}, {}
+    toks = list(tokenize.generate_tokens(io.StringIO(src).readline))
+    for t, nxt in zip(toks, toks[1:]):
+        if t.type == tokenize.NAME and t.string in names and nxt.string == ":" and t.start[1] == 4: at[t.start[0]] = t.string
+        elif t.type == tokenize.COMMENT and t.start[0] in at: out[at[t.start[0]]] = t.string.lstrip("#").strip()
+    return out
+
 def _field_parser(f):
     "argparse keyword arguments for a TrainConfig field, from its annotation."
     ann = str(f.type)
@@ -788,13 +965,13 @@ def train_arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="JSON", help="a TrainConfig JSON (e.g. a run's config.json); flags override it")
     p.add_argument("--resume", metavar="RUN", help="continue the run in this folder with its saved config (flags override)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
-    defaults = TrainConfig()
+    defaults, comments = TrainConfig(), field_comments(TrainConfig)
     for f in dataclasses.fields(TrainConfig):
         names = ["--" + f.name.replace("_", "-")] + (["--batch"] if f.name == "batch_size" else [])
         kw = _field_parser(f)
         d = getattr(defaults, f.name)
         p.add_argument(*names, dest=f.name, default=argparse.SUPPRESS,
-                       help=f"(default: {list(d) if isinstance(d, tuple) else d})", **kw)
+                       help=f"{comments.get(f.name, '')} (default: {list(d) if isinstance(d, tuple) else d})".replace("%", "%%"), **kw)
     return p
 
 def config_from_args(argv) -> TrainConfig:
@@ -908,11 +1085,11 @@ def cli_predict(argv: list[str] | None = None) -> int:
     p.add_argument("ckpt", help="a checkpoint file or a run folder (its best.pt, else last.pt)")
     p.add_argument("inputs", nargs="+", help="two or more image files, one folder of frames, or one video file")
     p.add_argument("--out", required=True, help="folder for <frame>_depth.npy, <frame>_disp.png and trajectory.txt")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps")
     p.add_argument("--cmap", default="magma", help="matplotlib colormap of the inverse-depth PNGs")
-    p.add_argument("--every", type=int, default=1, help="use every N-th frame")
-    p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--every", type=int, default=1, help="use every N-th frame (of a folder or a video)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     if a.every < 1: p.error("--every: expected >= 1")
     m = load_checkpoint(a.ckpt, a.device)

@@ -48,3 +48,67 @@ def test_module_is_importable_in_a_script():
             "T = pose_vec2mat(torch.zeros(1, 6)); print(inverse_warp(torch.rand(1, 3, 4, 5), torch.ones(1, 1, 4, 5), T, torch.eye(3))[1].all().item())")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+
+
+class _Parsed(Exception):
+    "Raised in place of parsing: the parser is caught, nothing runs."
+
+
+def _parser_of(name):
+    "The argparse parser of subcommand `name`, caught at the moment it would parse (nothing runs)."
+    import argparse
+    from epipolar_sfm.cli import _resolve
+    fn, seen = _resolve(name), []
+    assert fn is not None, f"{name}: not built"
+    def grab(self, args=None, namespace=None):
+        seen.append(self); raise _Parsed
+    old = argparse.ArgumentParser.parse_args
+    argparse.ArgumentParser.parse_args = grab
+    try: fn([])
+    except _Parsed: pass
+    finally: argparse.ArgumentParser.parse_args = old
+    assert seen, f"{name}: no argparse parser found"
+    return seen[0]
+
+
+def _without_help(parser):
+    "Options and positionals whose help says nothing (absent, empty, or only '(default: ...)')."
+    import re
+    out = []
+    for a in parser._actions:
+        text = re.sub(r"\(default: [^)]*\)", "", a.help or "").strip()
+        if len(text.split()) < 2: out.append(a.option_strings[0] if a.option_strings else a.dest)
+    return out
+
+
+# commands whose flags lack help in notebooks that other developers own right now: strict xfail, so the mark must go
+# as soon as the flags have their help (the test then passes unexpectedly and fails)
+PENDING = {"fivepoint": "02_fivepoint", "eval-depth": "08_eval_depth", "eval-pose": "09_eval_pose", "tables": "12_tables",
+           "ablation": "13_ablation"}
+
+
+def _commands():
+    from epipolar_sfm.cli import COMMANDS
+    return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=f"flags without help in nbs/{PENDING[n]}.ipynb"))
+            if n in PENDING else n for n in COMMANDS]
+
+
+@pytest.mark.parametrize("name", _commands())
+def test_every_flag_has_help(name):
+    missing = _without_help(_parser_of(name))
+    assert not missing, f"epipolar-sfm {name}: flags without help: {missing}"
+
+
+def test_train_help_comes_from_the_config_comments():
+    import dataclasses
+    from epipolar_sfm.train import TrainConfig, field_comments
+    comments = field_comments(TrainConfig)
+    assert set(comments) == {f.name for f in dataclasses.fields(TrainConfig)}, "a TrainConfig field without a comment"
+    r = run("train", "--help")
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())                  # argparse wraps the help: compare without the line breaks
+    for name in ("size", "batch_size", "ckpt_every", "out"):
+        assert comments[name] in text, (name, comments[name])
+    lines = r.stdout.splitlines()
+    i = next(i for i, line in enumerate(lines) if line.strip().startswith("--size"))
+    print("\n".join(lines[i:i + 3]))

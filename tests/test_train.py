@@ -127,3 +127,60 @@ def test_predict_on_kitti_frames(world, tmp_path):
         d = np.load(out / f"{f.stem}_depth.npy")
         assert d.shape == (370, 1226) and np.isfinite(d).all() and (d > 0).all()
         assert (out / f"{f.stem}_disp.png").is_file()
+
+
+def _train_cli(cfg: dict, tmp_path, name: str) -> list:
+    "The command `epipolar-sfm train --config FILE` of `cfg` (the file written under tmp_path)."
+    p = tmp_path / f"{name}.json"
+    p.write_text(json.dumps(cfg))
+    return ["epipolar-sfm", "train", "--config", str(p)]
+
+
+def test_damaged_last_checkpoint_resumes_from_the_step_file(world, tmp_path):
+    steps = 12
+    full = _cfg(world, tmp_path / "full", steps=steps, ckpt_every=2)
+    subprocess.run([sys.executable, "-c", _script(full)], check=True, env=_env(), timeout=300)
+    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2)
+    p = subprocess.Popen(_train_cli(cut, tmp_path, "cut"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    target = tmp_path / "cut" / "checkpoints" / "step_00000006.pt"
+    t0 = time.time()
+    while not target.exists() and p.poll() is None and time.time() - t0 < 240: time.sleep(0.02)
+    assert p.poll() is None, "the run ended before it could be damaged: " + p.stderr.read().decode()[-500:]
+    last = tmp_path / "cut" / "checkpoints" / "last.pt"
+    assert last.stat().st_ino != target.stat().st_ino          # last.pt is a file of its own, not a link
+    p.send_signal(signal.SIGKILL); p.wait()
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 3])                  # a copy cut short, as by a full disk
+    r = subprocess.run(_train_cli(cut, tmp_path, "cut"), env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    warning = [line for line in r.stderr.splitlines() if "moved aside" in line]
+    print(warning[0])
+    assert len(warning) == 1 and "last.pt: not a readable checkpoint" in warning[0] and "resuming from" in warning[0]
+    assert list((tmp_path / "cut" / "checkpoints" / "damaged").iterdir())
+    a, wa = _weights(tmp_path / "full")
+    b, wb = _weights(tmp_path / "cut")
+    assert a["step"] == b["step"] == steps
+    assert all(torch.equal(wa[k], wb[k]) for k in wa), [k for k in wa if not torch.equal(wa[k], wb[k])][:5]
+
+
+def test_a_second_writer_of_a_run_folder_stops(world, tmp_path):
+    first = _cfg(world, tmp_path / "run", steps=10_000, ckpt_every=10_000)
+    p = subprocess.Popen(_train_cli(first, tmp_path, "first"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    lock = tmp_path / "run" / ".lock"
+    t0 = time.time()
+    while not (lock.exists() and lock.read_text()) and p.poll() is None and time.time() - t0 < 120: time.sleep(0.05)
+    assert p.poll() is None, p.stderr.read().decode()[-500:]
+    try:
+        r = subprocess.run(_train_cli(first, tmp_path, "second"), env=_env(), capture_output=True, text=True, timeout=120)
+        print(r.stderr.strip())
+        assert r.returncode == 1
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"{tmp_path / 'run'}: in use by another process (pid {p.pid} " in lines[0], lines
+    finally:
+        p.send_signal(signal.SIGKILL); p.wait()
+    # the holder was killed: its lock is taken over (one warning), and the run continues
+    again = _cfg(world, tmp_path / "run", steps=2)
+    r = subprocess.run(_train_cli(again, tmp_path, "again"), env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"taking over the lock left by pid {p.pid}" in r.stderr, r.stderr[-2000:]
+    assert lock.read_text() == ""
