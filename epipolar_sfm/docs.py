@@ -314,7 +314,13 @@ def _local_links(html: str, here: str, site: str, names: dict, source: tuple | N
         prefix, root_rel = source
         html = re.sub(r'href="' + re.escape(prefix) + r'([^"#]+)(#[^"]*)?"',
                       lambda m: 'href="' + posixpath.normpath(posixpath.join(up, root_rel, m.group(1))) + '"', html)
-    return html
+    def notebook(m):                                  # README-style links to notebooks (nbs/07_train.ipynb): their pages
+        nb = m.group(1)
+        for cand in (posixpath.normpath(posixpath.join(posixpath.dirname(here), nb)), re.sub(r"^(\./)?nbs/", "", nb)):
+            page = cand[:-len(".ipynb")] + ".html"
+            if page in names: return 'href="' + posixpath.relpath(names[page], posixpath.dirname(here) or ".") + (m.group(2) or "") + '"'
+        return m.group(0)
+    return re.sub(r'href="(?![a-z]+:)([^"#]+\.ipynb)(#[^"]*)?"', notebook, html)
 
 _page = """<!DOCTYPE html>
 <html lang="en">

@@ -240,3 +240,22 @@ def test_pages_typeset_in_chromium(site, tmp_path):
         dom = r.stdout
         assert n_math > 10 and dom.count('class="katex"') >= n_math, page
         assert "katex-error" not in dom, f"{page}: KaTeX could not typeset a formula"
+
+
+def test_links_go_to_pages_or_files_that_exist(site):
+    "No link to settings.ini's placeholder hosts (the doc site, the GitHub repository): pages, source files, anchors."
+    import configparser
+    out, _, _ = site
+    ini = configparser.ConfigParser(); ini.read(ROOT / "settings.ini")
+    invented = [ini["DEFAULT"][k].rstrip("/") for k in ("doc_host", "git_url")]
+    bad = []
+    for nb in notebooks():
+        page = page_of(nb)
+        for href, _ in parse(out / page).links + parse(out / page).nav:
+            if any(href.startswith(h) for h in invented): bad.append(f"{page}: {href}")
+            elif not re.match(r"^([a-z]+:|#)", href):
+                target = Path(posixpath.normpath(posixpath.join(str(out), posixpath.dirname(page), href.split("#")[0])))
+                if not target.exists(): bad.append(f"{page}: {href} (no such file)")
+    assert not bad, bad[:10]
+    source = [h for nb in notebooks() for h, _ in parse(out / page_of(nb)).links if h.endswith(".py")]
+    assert any(h.endswith("epipolar_sfm/train.py") for h in source), source[:5]   # "source" opens the checkout's file
