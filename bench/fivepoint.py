@@ -4,6 +4,8 @@
                                               # (--resolutions: also 613x185 and 1226x370; --spawn; --repeat N)
     python bench/fivepoint.py --accuracy      # accuracy: OpenCV estimator x threshold x resolution (cv2 + numpy only,
                                               # so it also runs in a venv with another OpenCV: /work/venv-cv5/bin/python)
+    python bench/fivepoint.py --choose-size   # which resolution to estimate E at: accuracy against the true poses
+                                              # (odometry slice, strides 1 and 3) and pairs/s, one process, per width
     python bench/fivepoint.py --stress        # count OpenCV exceptions over many pairs (offsets up to +-5), RANSAC and MAGSAC
 
 The machine is shared and noisy: compare the numbers of one run, not across runs.
@@ -193,15 +195,43 @@ def stress(args):
                       f"{sorted(msgs)[:2]}", flush=True)
 
 
+def choose_size(args):
+    "Accuracy (median rotation / translation-direction error vs ground truth) and pairs/s at several widths."
+    sys.path.insert(0, str(HERE.parent))
+    from epipolar_sfm.fivepoint import estimate_essential
+    frames, K0, P = load_fixture()
+    imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in frames]
+    H0, W0 = imgs[0].shape
+    print(f"{'size':>9s} {'stride':>6s} {'ok':>7s} {'rot deg':>8s} {'dir deg':>8s} {'pairs/s':>8s}")
+    for W in (208, 416, 640, 832, W0):
+        size = None if W == W0 else (round(H0 * W / W0), W)
+        for stride in (1, 3):
+            pairs = [(t, t + stride) for t in range(0, len(frames) - stride, 2)]
+            re_, te, ok = [], [], 0
+            t0 = time.time()
+            for a, b in pairs:
+                r = estimate_essential(imgs[a], imgs[b], K0, size=size)
+                if not r.ok: continue
+                ok += 1
+                T = np.linalg.inv(P[b]) @ P[a]                     # T_{t->s}: target a into source b
+                re_.append(rot_err(r.R, T[:3, :3])); te.append(dir_err(r.t, T[:3, 3]))
+            dt = time.time() - t0
+            tag = f"{W}x{size[0] if size else H0}"
+            print(f"{tag:>9s} {stride:6d} {ok:3d}/{len(pairs):<3d} {np.median(re_) if re_ else float('nan'):8.3f} "
+                  f"{np.median(te) if te else float('nan'):8.3f} {len(pairs) / dt:8.1f}", flush=True)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--accuracy", action="store_true")
     ap.add_argument("--stress", action="store_true")
+    ap.add_argument("--choose-size", action="store_true", help="accuracy and pairs/s per resolution (the default of prepare)")
     ap.add_argument("--spawn", action="store_true", help="also time the spawn start method")
     ap.add_argument("--resolutions", action="store_true", help="also time the cache at 613x185 and 1226x370")
     ap.add_argument("--repeat", type=int, default=1, help="repeat the 51 frames N times (a longer run)")
     ap.add_argument("--naive-pairs", type=int, default=100, help="pairs timed for the naive loop")
     a = ap.parse_args()
-    if a.accuracy: accuracy(a)
+    if a.choose_size: choose_size(a)
+    elif a.accuracy: accuracy(a)
     elif a.stress: stress(a)
     else: speed(a)

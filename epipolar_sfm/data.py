@@ -6,10 +6,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
+import json
+import math
 import importlib.resources
 import sys
 import traceback
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,16 +25,20 @@ from torch.utils.data import Dataset, default_collate
 
 from .core import atomic_path, atomic_write_bytes, atomic_write_text
 from .geometry import resize_intrinsics
-from .kitti import (image_header_size, image_size, load_velodyne, make_dir, odometry_camera, read_depth_png,
+from .kitti import (_decode, image_header_size, image_size, load_velodyne, make_dir, odometry_camera, read_depth_png,
                                 read_frame, read_frames, read_odometry_calib, read_poses, read_raw_calib, velodyne_depth_map,
                                 writing)
 
 # %% auto #0
-__all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'S3', 'S4', 'READERS', 'Sequence', 'list_frames', 'frames_size', 'KittiOdometry',
+__all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3', 'S4', 'MOTION_VERSION', 'STORE_VERSION',
+           'FIVEPOINT_MAX_WIDTH', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size', 'KittiOdometry',
            'split_lines', 'raw_training_frames', 'KittiRaw', 'SfMLearnerFolder', 'intrinsics_matrix', 'read_K_file',
-           'write_K_file', 'FrameFolder', 'flip_K', 'flip_E', 'flip_T', 'augment_snippet', 'snippet_offsets',
-           'depth_partner', 'SnippetDataset', 'collate_snippets', 'build_cache', 'export_eigen_gt', 'detect_layout',
-           'open_dataset', 'write_resized', 'cli_prepare']
+           'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K', 'flip_E',
+           'flip_T', 'augment_snippet', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan',
+           'store_plan', 'plan_snippets', 'store_size', 'frame_store_dir', 'write_frame_store', 'open_frame_store',
+           'snippet_offsets', 'depth_partner', 'cache_candidates', 'SnippetDataset', 'collate_snippets',
+           'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt', 'detect_layout', 'open_dataset',
+           'write_resized', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -46,6 +55,7 @@ class Sequence:
     depth: list | None = None          # dense depth PNG per frame (synthetic world)
     moving: list | None = None         # moving-object mask PNG per frame (synthetic world)
     data_root: Path | None = None      # the dataset folder to pass to `epipolar-sfm prepare` (None: derived)
+    depth_scale: float = 256.0         # a depth PNG holds metres x this (KITTI: 256, TUM RGB-D: 5000); .npy holds metres
 
     def __len__(self): return len(self.frames)
 
@@ -230,15 +240,74 @@ def write_K_file(path, K) -> Path:
     with writing(path): atomic_write_text(path, "".join(" ".join(f"{x:.10g}" for x in row) + "\n" for row in K))
     return Path(path)
 
+DEPTH_DIR = "depth"               # a folder of ground-truth depth, never a sequence of frames
+FRAME_DIR_NAMES = ("rgb", "image", "images", "frames", "color", "colour")   # whose sibling depth/ is their depth
+
 def _has_frames(d: Path) -> bool:
-    return any(f.suffix.lower() in IMAGE_SUFFIXES and not f.name.startswith(".") for f in d.iterdir()) if d.is_dir() else False
+    if not d.is_dir() or d.name == DEPTH_DIR: return False
+    return any(f.suffix.lower() in IMAGE_SUFFIXES and not f.name.startswith(".") for f in d.iterdir())
+
+def read_gt_depth(path, scale: float = 256.0) -> np.ndarray:
+    """A ground-truth depth file -> float32 metres `(H, W)`, 0 where there is none. A 16-bit PNG holds metres x
+    `scale` (the KITTI depth benchmark: 256; TUM RGB-D: 5000); a `.npy` file holds metres (NaN, inf and negative
+    values mean none). ValueError naming the file otherwise."""
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        try: d = np.load(path, allow_pickle=False)
+        except Exception as e:
+            raise ValueError(f"{path}: not a readable .npy depth map ({type(e).__name__}: {' '.join(str(e).split())[:100]})") from None
+        if d.ndim == 3 and d.shape[-1] == 1: d = d[..., 0]
+        if d.ndim != 2 or not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)):
+            raise ValueError(f"{path}: expected an (H, W) array of metres, got {d.dtype} {d.shape}")
+        d = d.astype(np.float32)
+        d[~np.isfinite(d) | (d < 0)] = 0
+        return d
+    q = _decode(path, "depth PNG")
+    if q.dtype != np.uint16 or q.ndim != 2:
+        raise ValueError(f"{path}: expected a 16-bit single-channel depth PNG (metres x {scale:g}), got {q.dtype} {q.shape}")
+    return q.astype(np.float32) / float(scale)
+
+def _as_time(stem: str):
+    try: return float(stem)
+    except ValueError: return None
+
+def match_depth_files(frames, depth_dir, max_dt: float = 0.02) -> list:
+    """The depth file of each frame in `depth_dir` (`.png` or `.npy`): the one with the frame's name, else, for
+    frames named by timestamps (TUM RGB-D: `1305031102.175304.png`), the nearest in time within `max_dt` seconds;
+    None for a frame without one."""
+    files = {f.stem: f for f in sorted(Path(depth_dir).iterdir())
+             if f.suffix.lower() in (".png", ".npy") and not f.name.startswith(".")}
+    out = [files.get(Path(f).stem) for f in frames]
+    if any(o is not None for o in out) or not files: return out
+    timed = sorted((t, f) for s, f in files.items() if (t := _as_time(s)) is not None)
+    if not timed: return out
+    ts = np.array([t for t, _ in timed])
+    for i, f in enumerate(frames):
+        t = _as_time(Path(f).stem)
+        if t is None: continue
+        j = int(np.searchsorted(ts, t))
+        k = min((k for k in (j - 1, j) if 0 <= k < len(ts)), key=lambda k: abs(ts[k] - t))
+        if abs(ts[k] - t) <= max_dt: out[i] = timed[k][1]
+    return out
+
+def depth_folder(d: Path, root: Path) -> Path | None:
+    "The ground-truth depth folder of the sequence folder `d`: `d/depth/`, or a sibling `depth/` of `d` named rgb/frames/image(s)/colo(u)r."
+    if (d / DEPTH_DIR).is_dir(): return d / DEPTH_DIR
+    if d != root or d.name.lower() in FRAME_DIR_NAMES:
+        if d.name.lower() in FRAME_DIR_NAMES and (d.parent / DEPTH_DIR).is_dir(): return d.parent / DEPTH_DIR
+    return None
 
 class FrameFolder:
     """Your own frames: `root/*.png|*.jpg|*.jpeg` (name order) is one sequence, or each subfolder of `root` that
     holds frames is one. `K` (3x3, or fx fy cx cy) at the frames' resolution; default: `K.txt` or a KITTI-style
-    `calib.txt` in the sequence's folder, then in `root`. `.sequences`: `Sequence`s without poses or depth."""
-    def __init__(self, root, K=None):
+    `calib.txt` in the sequence's folder, then in `root`. `.sequences`: `Sequence`s without poses; with `.depth`
+    (one path or None per frame) where the folder has ground truth: `depth/` inside it, or beside it for a folder
+    named rgb/frames/image(s) (see `depth_folder`, `match_depth_files`, `read_gt_depth`); `depth_scale` (default:
+    5000 for a TUM RGB-D folder with rgb.txt/depth.txt, else 256, the KITTI depth PNG format)."""
+    def __init__(self, root, K=None, depth_scale: float | None = None):
         self.root = Path(root)
+        if depth_scale is not None and not depth_scale > 0: raise ValueError(f"depth_scale: expected > 0, got {depth_scale!r}")
+        self.depth_scale = depth_scale
         if not self.root.is_dir(): raise FileNotFoundError(f"{self.root}: folder of frames not found")
         dirs = [self.root] if _has_frames(self.root) else \
                [d for d in sorted(self.root.iterdir()) if not d.name.startswith(".") and _has_frames(d)]
@@ -256,7 +325,15 @@ class FrameFolder:
             raise ValueError(f"{d}: K's principal point (cx, cy) = ({K[0, 2]:g}, {K[1, 2]:g}) lies outside the {W}x{H} "
                              "frames: give K at the frames' resolution")
         name = self.root.name if d == self.root else f"{self.root.name}/{d.name}"
-        return Sequence(name, d, "frames", frames, K.copy(), size, [f.stem for f in frames], data_root=self.root)
+        seq = Sequence(name, d, "frames", frames, K.copy(), size, [f.stem for f in frames], data_root=self.root)
+        dd = depth_folder(d, self.root)
+        if dd is not None:
+            depth = match_depth_files(frames, dd)
+            if any(x is not None for x in depth):
+                seq.depth = depth
+                tum = any((dd.parent / n).is_file() for n in ("rgb.txt", "depth.txt", "associations.txt"))
+                seq.depth_scale = self.depth_scale or (5000.0 if tum else 256.0)
+        return seq
 
     def _intrinsics(self, d: Path, size) -> np.ndarray:
         for folder in dict.fromkeys([d, self.root]):
@@ -310,6 +387,190 @@ def augment_snippet(frames: list, K: np.ndarray, size: tuple, rng, E=None, T=Non
         if T is not None: T = S4 @ T @ S4
     return out, K, E, T, ex
 
+# %% ../nbs/06_data.ipynb #31d6287c
+MOTION_VERSION = 1
+
+def _median_flow(a: np.ndarray, b: np.ndarray, max_corners: int = 400) -> float:
+    "Median displacement (pixels) of Shi-Tomasi corners of gray `a` tracked into gray `b` (forward-backward checked)."
+    if a.shape == b.shape and np.array_equal(a, b): return 0.0          # a repeated frame: no motion, exactly
+    p0 = cv2.goodFeaturesToTrack(a, maxCorners=max_corners, qualityLevel=0.01, minDistance=7, blockSize=7)
+    if p0 is None or len(p0) < 8: return float("nan")
+    lk = dict(winSize=(21, 21), maxLevel=4, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **lk)
+    if p1 is None: return float("nan")
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, **lk)
+    good = (st.ravel() > 0) & (st2.ravel() > 0) & (np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1) < 1.0)
+    if good.sum() < 8: return float("nan")
+    return float(np.median(np.linalg.norm((p1 - p0).reshape(-1, 2)[good], axis=1)))
+
+def frame_motion(frames, width: int = 512, progress: bool = False, desc: str = "motion") -> np.ndarray:
+    """Median optical flow between consecutive frames, `(N-1,)`, in pixels of the original frames: corners tracked
+    with pyramidal Lucas-Kanade on gray copies at most `width` pixels wide. NaN where a frame cannot be read or
+    too little could be tracked; exactly 0 for a repeated frame."""
+    from tqdm.auto import tqdm
+    out = np.full(max(len(frames) - 1, 0), np.nan)
+    prev, s_prev = None, 1.0
+    for i, f in enumerate(tqdm(frames, desc=desc, disable=not progress, unit="frame")):
+        try:
+            g = cv2.cvtColor(read_frame(f), cv2.COLOR_RGB2GRAY)
+        except (OSError, ValueError, cv2.error):
+            prev = None; continue
+        s = min(1.0, width / g.shape[1])
+        if s < 1: g = cv2.resize(g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA)
+        if prev is not None and prev.shape == g.shape: out[i - 1] = _median_flow(prev, g) / s
+        prev, s_prev = g, s
+    return out
+
+def motion_path(seq: Sequence) -> Path:
+    "Where the consecutive-frame flow of `seq` is kept: beside its five-point caches."
+    return seq.root / f"motion_{seq.camera}.json"
+
+def _frame_names(seq: Sequence) -> list: return [Path(str(f)).name for f in seq.frames]
+
+def sequence_motion(seq: Sequence, write: bool = True, progress: bool = False) -> np.ndarray:
+    """`frame_motion` of `seq`, read from `motion_path(seq)` when it was measured for the same frames, else measured
+    (and written atomically if `write`; a folder that cannot be written only costs a warning)."""
+    p = motion_path(seq)
+    if p.is_file():
+        try:
+            d = json.loads(p.read_text())
+            if d.get("version") == MOTION_VERSION and d.get("frames") == _frame_names(seq):
+                return np.array([np.nan if x is None else x for x in d["flow"]], dtype=np.float64)
+        except (OSError, ValueError, KeyError, TypeError):
+            pass                                            # unreadable or stale: measured again
+    flow = frame_motion(seq.frames, progress=progress, desc=f"motion {seq.name}")
+    if write:
+        doc = dict(version=MOTION_VERSION, frames=_frame_names(seq), image_size=list(seq.size),
+                   flow=[None if not np.isfinite(x) else round(float(x), 4) for x in flow],
+                   about="median Lucas-Kanade flow between consecutive frames, pixels of the original frames")
+        try:
+            with writing(p): atomic_write_text(p, json.dumps(doc) + "\n")
+        except OSError as e:
+            warnings.warn(f"{p}: the measured motion could not be stored ({e}); it is measured again next time")
+    return flow
+
+@dataclass(frozen=True)
+class MotionPlan:
+    "How `plan_snippets` picks the sources of each snippet (flows in pixels at the training size)."
+    min_flow: float = 2.0       # the nearest source on each side should move at least this much (pixels)
+    max_stride: int = 8         # never look further than this many frames
+    static_flow: float = 0.5    # below this at the largest stride that fits, the camera counts as standing still
+
+    def __post_init__(self):
+        if not self.min_flow >= 0: raise ValueError(f"min_flow: expected >= 0 pixels, got {self.min_flow!r}")
+        if not (isinstance(self.max_stride, int) and self.max_stride >= 1):
+            raise ValueError(f"max_stride: expected an integer >= 1, got {self.max_stride!r}")
+        if not 0 <= self.static_flow <= max(self.min_flow, self.static_flow):
+            raise ValueError(f"static_flow: expected >= 0 pixels, got {self.static_flow!r}")
+
+def stored_plan(seq: Sequence) -> MotionPlan | None | str:
+    "The `MotionPlan` that `prepare` last used for `seq` (kept in its motion file), None if it ran without one, 'default' if unknown."
+    try: d = json.loads(motion_path(seq).read_text())
+    except (OSError, ValueError): return "default"
+    if "plan" not in d: return "default"
+    if d["plan"] is None: return None
+    try: return MotionPlan(**d["plan"])
+    except (TypeError, ValueError): return "default"
+
+def store_plan(seq: Sequence, plan: MotionPlan | None):
+    "Record in `seq`'s motion file the plan its five-point cache was built for (training then uses the same)."
+    p = motion_path(seq)
+    if not p.is_file(): sequence_motion(seq)
+    try: d = json.loads(p.read_text())
+    except (OSError, ValueError): return             # could not be written: training falls back to the default plan
+    d["plan"] = None if plan is None else dataclasses.asdict(plan)
+    with writing(p): atomic_write_text(p, json.dumps(d) + "\n")
+
+def plan_snippets(flow, n_frames: int = 3, scale: float = 1.0, plan: MotionPlan | None = None, targets=None):
+    """Choose the source stride `k` of each snippet from the measured motion.
+
+    `flow` `(N-1,)`: consecutive-frame flow in original pixels (`frame_motion`; NaN counts as no motion); `scale`:
+    training width / original width. For target `t` the sources are `t + o k` for the snippet offsets `o`; `k` is
+    the smallest stride whose nearest sources on both sides moved at least `plan.min_flow` pixels (cumulative flow,
+    at the training size), else the largest stride that fits (at most `plan.max_stride`) if that moved at least
+    `plan.static_flow`, else the snippet is left out as "static camera".
+    Returns `(items, excluded)`: a list of `(t, k)` and a Counter of reasons."""
+    plan = plan or MotionPlan()
+    f = np.nan_to_num(np.asarray(flow, dtype=np.float64), nan=0.0) * float(scale)
+    N = len(f) + 1
+    C = np.r_[0.0, np.cumsum(f)]
+    h = n_frames // 2
+    lo, hi = h, n_frames - 1 - h                     # frames needed before and after, in strides
+    ts = range(N) if targets is None else targets
+    items, excluded = [], Counter()
+    for t in ts:
+        if not (lo <= t <= N - 1 - hi): continue     # no complete snippet even at stride 1
+        moved = lambda k: min(C[t] - C[t - k] if lo else np.inf, C[t + k] - C[t] if hi else np.inf)
+        fits = [k for k in range(1, plan.max_stride + 1) if t - lo * k >= 0 and t + hi * k <= N - 1]
+        k = next((k for k in fits if moved(k) >= plan.min_flow), None)
+        if k is None:
+            k = fits[-1]
+            if moved(k) < plan.static_flow:
+                excluded["static camera"] += 1; continue
+        items.append((t, k))
+    return items, excluded
+
+
+# %% ../nbs/06_data.ipynb #90191f2d
+STORE_VERSION = 1
+
+def store_size(size, scale_max: float = 1.15) -> tuple:
+    """(H, W) at which frames are stored for training at `size`: twice it (or the largest scale augmentation if
+    larger). An integer ratio makes the second resize exact: INTER_AREA from the store to `size` differs from a
+    direct resize of the original by 0.0005 on average (of 1), against 0.015 for a store at 1.15x (measured on the
+    KITTI-360 slice)."""
+    H, W = size
+    f = max(2.0, float(scale_max))
+    return (int(math.ceil(H * f)), int(math.ceil(W * f)))
+
+def frame_store_dir(seq: Sequence, size, scale_max: float = 1.15) -> Path:
+    "The folder of `seq`'s frames resized for training at `size` (hidden, so no reader takes it for a sequence)."
+    h, w = store_size(size, scale_max)
+    return seq.root / ".frames" / f"{seq.camera}_{w}x{h}"
+
+def write_frame_store(seq: Sequence, size=(128, 416), scale_max: float = 1.15, progress: bool = True) -> Path:
+    """Write every frame of `seq` once, resized (INTER_AREA) to `store_size(size)`, as PNG in `frame_store_dir`, so that
+    training decodes small files instead of the originals (SfMLearner's data preparation does the same). Resumable;
+    `index.json`, written last, marks the store complete. An unreadable frame is written as an empty file (one
+    warning): the loader then tries the original, and skips the snippet if that fails too."""
+    from tqdm.auto import tqdm
+    d = frame_store_dir(seq, size, scale_max)
+    h, w = store_size(size, scale_max)
+    index = d / "index.json"
+    names = [f"{i:06d}.png" for i in range(len(seq))]
+    doc = dict(version=STORE_VERSION, size=[h, w], image_size=list(seq.size), frames=_frame_names(seq), files=names)
+    if index.is_file():
+        with contextlib.suppress(OSError, ValueError):
+            if json.loads(index.read_text()) == doc: return d
+    make_dir(d, "folder of resized frames")
+    bad = []
+    for f, name in zip(tqdm(seq.frames, desc=f"resize {seq.name}", disable=not progress, unit="frame"), names):
+        dst = d / name
+        if dst.exists(): continue
+        try: img = read_frame(f)
+        except (OSError, ValueError) as e:
+            bad.append(f"{f} ({e})")
+            with writing(dst): atomic_write_bytes(dst, b"")
+            continue
+        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(small[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok: raise ValueError(f"{f}: OpenCV could not encode the resized frame as PNG")
+        with writing(dst): atomic_write_bytes(dst, png.tobytes())
+    if bad: warnings.warn(f"{len(bad)} frame(s) of {seq.name} could not be read, e.g. {bad[0]}; their snippets will be skipped")
+    with writing(index): atomic_write_text(index, json.dumps(doc) + "\n")
+    return d
+
+def open_frame_store(seq: Sequence, size, scale_max: float = 1.15):
+    "(list of stored frame paths, K at the stored size) if `seq` has a complete store for `size`, else None."
+    d = frame_store_dir(seq, size, scale_max)
+    try: doc = json.loads((d / "index.json").read_text())
+    except (OSError, ValueError): return None
+    if doc.get("version") != STORE_VERSION or doc.get("frames") != _frame_names(seq) or doc.get("image_size") != list(seq.size):
+        return None
+    hw = tuple(doc["size"])
+    return [d / n for n in doc["files"]], resize_intrinsics(np.asarray(seq.K, np.float64), seq.size, hw)
+
+
 # %% ../nbs/06_data.ipynb #b722ae00
 def snippet_offsets(n_frames: int = 3) -> list:
     "Source offsets of an n-frame snippet with the middle frame as target: [-h..-1, 1..h]."
@@ -324,68 +585,134 @@ def depth_partner(i: int, n: int) -> int:
 
 def _cache_hint(seq, size) -> str:
     root = seq.data_root or (seq.root.parent.parent if seq.camera.startswith('image_') else seq.root)
-    return f"build it with: epipolar-sfm prepare {root} (or epipolar_sfm.data.build_cache(seq, size={size}))"
+    return f"build it with: epipolar-sfm prepare {root} --size {size[0]} {size[1]}"
+
+def _cache_width(p: Path) -> int:
+    tag = p.stem.rsplit("_", 1)[-1]
+    return 1 << 30 if tag == "full" else int(tag.split("x")[0]) if tag.split("x")[0].isdigit() else 0
+
+def cache_candidates(seq: Sequence, size, cache_size="auto") -> list:
+    """The five-point caches a `SnippetDataset` at training `size` may use, best first. `cache_size` "auto": every
+    cache of this camera, the full resolution first, then by width (E is resolution-free; the finer, the more
+    accurate); "same": the one at `size`; None: the full-resolution one; (H, W): that size."""
+    if cache_size == "same": return [seq.cache_path(tuple(size))]
+    if cache_size is None or isinstance(cache_size, (tuple, list)):
+        return [seq.cache_path(None if cache_size is None else tuple(cache_size))]
+    if cache_size != "auto": raise ValueError(f"cache_size: expected 'auto', 'same', None or (H, W), got {cache_size!r}")
+    found = sorted(seq.root.glob(f"essential_{seq.camera}_*.npz"), key=lambda p: -_cache_width(p))
+    return found or [seq.cache_path(None)]
 
 class SnippetDataset(Dataset):
     """Training snippets of one or more `Sequence`s: target + sources, K, five-point E, and any ground truth.
 
     `targets`: {sequence index: allowed target indices} (e.g. `KittiRaw.targets(split)`), default all complete snippets.
-    `cache`: "auto" (the sequences' own caches at `size`, or `cache_size` if given), None (no E; E_ok False).
+    `cache`: "auto" (the sequences' five-point caches, see `cache_candidates`), None (no E; E_ok False).
+    `motion`: "auto" (when `cache` is on: the plan `prepare` stored, else `MotionPlan()`) or a `MotionPlan`: each
+    snippet's sources are chosen by the measured motion
+    (`plan_snippets`): a stride k > 1 where the camera moves slowly, and snippets of a standing camera left out
+    (`.excluded`, `.strides`, `summary_line()`); None: every snippet at stride 1 (what evaluation uses).
+    Frames come from the resized store that `prepare` writes (`write_frame_store`) when there is one (`store`).
     A frame that cannot be read makes its sample None with a warning; `collate_snippets` drops it."""
     def __init__(self, sequences, n_frames: int = 3, size=(128, 416), targets: dict | None = None,
-                 cache="auto", cache_size="same", augment: bool = False, scale_range=(1.0, 1.15), flip_prob: float = 0.5):
+                 cache="auto", cache_size="auto", augment: bool = False, scale_range=(1.0, 1.15), flip_prob: float = 0.5,
+                 motion: MotionPlan | None | str = "auto", store: bool = True):
         self.sequences = list(sequences.sequences if hasattr(sequences, "sequences") else sequences)
         if not self.sequences: raise ValueError("sequences: expected at least one Sequence")
         self.size, self.n_frames, self.offsets = tuple(size), n_frames, snippet_offsets(n_frames)
         self.augment, self.scale_range, self.flip_prob = augment, scale_range, flip_prob
+        if motion == "auto" and cache is None: motion = None
+        if motion not in (None, "auto") and not isinstance(motion, MotionPlan):
+            raise ValueError(f"motion: expected a MotionPlan, None or 'auto', got {motion!r}")
+        self.motion = motion
         h = n_frames // 2
-        self.items = []
+        self.items, self.excluded, self.strides = [], Counter(), Counter()
+        n_all = 0
         for i, seq in enumerate(self.sequences):
             if len(seq) < n_frames:
                 raise ValueError(f"{seq.root}: sequence {seq.name} has {len(seq)} frames, fewer than a {n_frames}-frame snippet")
             allowed = range(h, len(seq) - (n_frames - 1 - h))
             if targets is not None: allowed = [t for t in targets.get(i, []) if h <= t < len(seq) - (n_frames - 1 - h)]
-            self.items += [(i, t) for t in allowed]
+            allowed = list(allowed)
+            n_all += len(allowed)
+            plan = motion
+            if plan == "auto":
+                plan = stored_plan(seq)
+                if plan == "default": plan = MotionPlan()
+            if plan is not None and allowed and len(seq) > n_frames:
+                flow = sequence_motion(seq)
+                chosen, ex = plan_snippets(flow, n_frames, self.size[1] / seq.size[1], plan, allowed)
+                self.excluded.update(ex)
+            else:
+                chosen = [(t, 1) for t in allowed]
+            self.strides.update(k for _, k in chosen)
+            self.items += [(i, t, k) for t, k in chosen]
+        self.n_candidates = n_all
+        self.stores = [open_frame_store(seq, self.size, max(scale_range)) if store else None for seq in self.sequences]
         self.caches = None
         if cache == "auto":
-            csize = self.size if cache_size == "same" else cache_size
-            used = {i for i, _ in self.items}              # a drive without targets (a test scene) needs no cache
-            self.caches = [self._load_cache(seq, csize) if i in used else None for i, seq in enumerate(self.sequences)]
-            for i, t in self.items: self._entries(i, t)           # every pair present: fail now, not mid-epoch
+            used = {i for i, _, _ in self.items}              # a drive without targets (a test scene) needs no cache
+            self.caches = [self._load_cache(i, seq, cache_size) if i in used else None for i, seq in enumerate(self.sequences)]
+            for i, t, k in self.items: self._entries(i, t, k)     # every pair present: fail now, not mid-epoch
 
-    def _load_cache(self, seq, size):
+    def summary_line(self) -> str | None:
+        "One line on the snippets left out and the strides chosen (None when every snippet is used at stride 1)."
+        if not self.excluded and set(self.strides) <= {1}: return None
+        s = f"{len(self.items)} of {self.n_candidates} snippets used"
+        if self.excluded: s += "; left out: " + ", ".join(f"{k} x{v}" for k, v in self.excluded.most_common())
+        if set(self.strides) - {1}:
+            s += "; source strides (chosen by measured motion): " + ", ".join(f"{k} x{v}" for k, v in sorted(self.strides.items()))
+        return s
+
+    def _load_cache(self, i, seq, cache_size):
+        "The best cache of `seq` (see `cache_candidates`) that holds every pair of its snippets."
         from epipolar_sfm.fivepoint import load_essential_cache
-        path = seq.cache_path(size)
-        if not path.is_file():
-            raise ValueError(f"{path}: no five-point cache for sequence {seq.name}; {_cache_hint(seq, size)}")
-        try: c = load_essential_cache(path)
-        except ValueError as e: raise ValueError(f"{path}: {getattr(e, 'why', e)}; {_cache_hint(seq, size)}") from None
-        if len(c.frames) != len(seq):
-            raise ValueError(f"{path}: cache of {len(c.frames)} frames for a sequence of {len(seq)}; rebuild it: {_cache_hint(seq, size)}")
-        return c
+        need = {(t, t + o * k) for j, t, k in self.items if j == i for o in self.offsets}
+        problems = []
+        for path in cache_candidates(seq, self.size, cache_size):
+            if not path.is_file(): problems.append(f"{path}: no five-point cache for sequence {seq.name}"); continue
+            try: c = load_essential_cache(path)
+            except ValueError as e: problems.append(f"{path}: {getattr(e, 'why', e)}"); continue
+            if len(c.frames) != len(seq):
+                problems.append(f"{path}: cache of {len(c.frames)} frames for a sequence of {len(seq)}"); continue
+            missing = sorted(p for p in need if p not in c)
+            if missing:
+                problems.append(f"{path}: {len(missing)} of the {len(need)} pairs of sequence {seq.name} are missing, e.g. "
+                                f"(target {missing[0][0]}, source {missing[0][1]}) (prepared for another training size?)"); continue
+            return c
+        raise ValueError(f"{problems[0]}; {_cache_hint(seq, self.size)}")
 
-    def _entries(self, i, t):
+    def _entries(self, i, t, k=1):
         c, seq = self.caches[i], self.sequences[i]
         E, ok = np.zeros((len(self.offsets), 3, 3)), np.zeros(len(self.offsets), bool)
         for j, o in enumerate(self.offsets):
-            if (t, t + o) not in c:
-                raise ValueError(f"{c.path}: pair (target {t}, source {t + o}) of sequence {seq.name} is missing; "
-                                 f"{_cache_hint(seq, self.size)}")
-            r = c[(t, t + o)]
+            if (t, t + o * k) not in c:
+                raise ValueError(f"{c.path}: pair (target {t}, source {t + o * k}) of sequence {seq.name} is missing "
+                                 f"(prepared for another training size or motion plan?); {_cache_hint(seq, self.size)}")
+            r = c[(t, t + o * k)]
             ok[j] = r.ok
             if r.ok: E[j] = r.E
         return E, ok
 
     def __len__(self): return len(self.items)
 
-    def __getitem__(self, k):
-        i, t = self.items[k]
+    def _frames(self, i, idx):
+        "The frames `idx` of sequence `i` and their K: from the resized store where it has them, else the originals."
+        seq, st = self.sequences[i], self.stores[i]
+        if st is not None:
+            files, K = st
+            try: return read_frames([files[j] for j in idx]), K
+            except (OSError, ValueError): pass              # an empty placeholder: try the originals
+        return read_frames([seq.frames[j] for j in idx]), seq.K
+
+    def __getitem__(self, n):
+        i, t, k = self.items[n]
         seq = self.sequences[i]
-        idx = [t] + [t + o for o in self.offsets]
+        idx = [t] + [t + o * k for o in self.offsets]
         try:
-            imgs = read_frames([seq.frames[j] for j in idx])     # an SfMLearner strip is decoded once
+            imgs, K0 = self._frames(i, idx)                   # an SfMLearner strip is decoded once
             extras = []
-            if seq.depth is not None: extras.append(read_depth_png(seq.depth[t]))
+            if seq.depth is not None:          # a frame without ground truth: zeros (no depth)
+                extras.append(np.zeros(seq.size, np.float32) if seq.depth[t] is None else read_gt_depth(seq.depth[t], seq.depth_scale))
             if seq.moving is not None:
                 m = cv2.imread(str(seq.moving[t]), cv2.IMREAD_GRAYSCALE)
                 if m is None: raise ValueError(f"{seq.moving[t]}: not a readable mask PNG")
@@ -393,15 +720,17 @@ class SnippetDataset(Dataset):
         except (OSError, ValueError) as e:
             warnings.warn(f"skipping snippet {seq.name} target {seq.frame_ids[t]}: {e}")
             return None
-        E, ok = self._entries(i, t) if self.caches is not None else (np.zeros((len(self.offsets), 3, 3)), np.zeros(len(self.offsets), bool))
+        if extras and imgs[0].shape[:2] != extras[0].shape[:2]:    # ground truth at the original size: frames too
+            extras = [cv2.resize(e, imgs[0].shape[1::-1], interpolation=cv2.INTER_NEAREST) for e in extras]
+        E, ok = self._entries(i, t, k) if self.caches is not None else (np.zeros((len(self.offsets), 3, 3)), np.zeros(len(self.offsets), bool))
         T = None
         if seq.poses is not None: T = np.stack([np.linalg.inv(seq.poses[j]) @ seq.poses[t] for j in idx[1:]])
         rng = np.random.default_rng(int(torch.randint(0, 2 ** 62, ()).item()))   # follows torch's (per-worker) seed
-        imgs, K, E, T, extras = augment_snippet(imgs, seq.K, self.size, rng, E=E, T=T, extras=extras,
+        imgs, K, E, T, extras = augment_snippet(imgs, K0, self.size, rng, E=E, T=T, extras=extras,
                                                 scale_range=self.scale_range, flip_prob=self.flip_prob, augment=self.augment)
         ims = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255)
         out = {"tgt": ims[0], "srcs": ims[1:], "K": torch.from_numpy(K).float(), "E": torch.from_numpy(E).float(),
-               "E_ok": torch.from_numpy(ok), "index": k}
+               "E_ok": torch.from_numpy(ok), "index": n, "stride": k}
         if T is not None: out["gt_T"] = torch.from_numpy(T).float()
         ex = iter(extras)
         if seq.depth is not None: out["gt_depth"] = torch.from_numpy(next(ex)).float()[None]
@@ -413,15 +742,55 @@ def collate_snippets(batch):
     batch = [b for b in batch if b is not None]
     return default_collate(batch) if batch else None
 
+
 # %% ../nbs/06_data.ipynb #21a7cde3
-def build_cache(seq: Sequence, size=(128, 416), n_frames: int = 3, workers=None, progress: bool = True, **kw):
-    "Five-point cache of every (target, source) pair of the n-frame snippets of `seq`, written to `seq.cache_path(size)`."
-    from epipolar_sfm.fivepoint import build_essential_cache
-    offs = snippet_offsets(n_frames)
+FIVEPOINT_MAX_WIDTH = 832      # bench/fivepoint.py --choose-size: as accurate as full resolution, 1.6x faster
+
+def fivepoint_size(image_size, choice="auto", train_size=None):
+    """The (H, W) at which `prepare` estimates E (None: the original frames). "auto": the original frames, or at most
+    `FIVEPOINT_MAX_WIDTH` pixels wide; "full": the original; "train": the training size; or an explicit (H, W)."""
+    H, W = image_size
+    if choice == "auto": return None if W <= FIVEPOINT_MAX_WIDTH else (int(round(H * FIVEPOINT_MAX_WIDTH / W)), FIVEPOINT_MAX_WIDTH)
+    if choice in ("full", None): return None
+    if choice == "train":
+        if train_size is None: raise ValueError("fivepoint size 'train': needs the training size")
+        return tuple(train_size)
+    try: h, w = (int(x) for x in choice)
+    except (TypeError, ValueError): raise ValueError(f"fivepoint size: expected auto, full, train or (H, W), got {choice!r}") from None
+    return (h, w)
+
+def snippet_plan(seq: Sequence, n_frames: int = 3, train_size=(128, 416), motion: MotionPlan | None | str = "auto",
+                 progress: bool = False):
+    """The snippets a `SnippetDataset` at `train_size` takes from `seq` (every complete one): `(items, excluded)`, items
+    `(t, k)` with source stride k (see `plan_snippets`; `motion` None: all at stride 1)."""
+    if motion == "auto": motion = MotionPlan()
     h = n_frames // 2
-    pairs = [(t, t + o) for t in range(h, len(seq) - (n_frames - 1 - h)) for o in offs]
-    return build_essential_cache(seq.frames, seq.K, pairs, seq.cache_path(size), size=size, workers=workers,
-                                 progress=progress, **kw)
+    allowed = list(range(h, len(seq) - (n_frames - 1 - h)))
+    if motion is None or len(seq) <= n_frames: return [(t, 1) for t in allowed], Counter()
+    flow = sequence_motion(seq, progress=progress)
+    return plan_snippets(flow, n_frames, train_size[1] / seq.size[1], motion, allowed)
+
+def build_cache(seq: Sequence, size=(128, 416), n_frames: int = 3, workers=None, progress: bool = True,
+                train_size=None, motion: MotionPlan | None | str = "auto", **kw):
+    """Five-point cache of every (target, source) pair of the snippets of `seq` that training at `train_size`
+    (default: `size`, else the frames' size) takes (`snippet_plan`), estimated at `size` ((H, W); None: the original
+    frames), written to `seq.cache_path(size)`. An existing cache of the same settings is extended by the pairs it
+    lacks. ValueError if the camera stands still in every snippet."""
+    from epipolar_sfm.fivepoint import build_essential_cache
+    tsize = tuple(train_size or size or seq.size)
+    items, excluded = snippet_plan(seq, n_frames, tsize, motion, progress=progress)
+    offs = snippet_offsets(n_frames)
+    pairs = sorted({(t, t + o * k) for t, k in items for o in offs})
+    if not pairs:
+        why = ", ".join(f"{r} x{n}" for r, n in excluded.most_common()) or f"fewer than {n_frames} frames"
+        raise ValueError(f"{seq.root}: no snippet of sequence {seq.name} to train on ({why})")
+    c = build_essential_cache(seq.frames, seq.K, pairs, seq.cache_path(size), size=size, workers=workers,
+                              progress=progress, **kw)
+    store_plan(seq, None if motion is None else (MotionPlan() if motion == "auto" else motion))
+    c.plan = dict(items=len(items), candidates=len(items) + sum(excluded.values()), excluded=dict(excluded),
+                  strides=dict(Counter(k for _, k in items)))
+    return c
+
 
 # %% ../nbs/06_data.ipynb #4c4793dd
 def export_eigen_gt(raw_root, out=None, files=None, progress: bool = True) -> Path:
@@ -493,29 +862,74 @@ def write_resized(seq: Sequence, out_dir, size=(128, 416), progress: bool = True
         with writing(dst): atomic_write_bytes(dst, png.tobytes())
     return KittiOdometry(out_dir, sequences=[d.name]).sequences[0]
 
+FAIL_REMEDY = {
+    "no motion": "the camera hardly moves between these frames at the estimation size: estimate at the full "
+                 "resolution (--fivepoint-size full) or train at a larger --size (sources further apart are chosen "
+                 "by the measured motion, --min-flow)",
+    "no parallax": "little translation (standing still or turning on the spot): --fivepoint-size full helps for "
+                   "slow motion; a camera that only turns gives no depth",
+    "too few matches": "too little texture or too much blur at the estimation size: try --fivepoint-size full",
+    "too few inliers": "too little texture or too much blur at the estimation size: try --fivepoint-size full",
+}
+
+def _failure_warning(c, seq) -> str | None:
+    "One line when more than a fifth of the pairs of a cache have no E: how many, why, what it means, what to do."
+    n, bad = len(c.pairs), int((~c.ok).sum())
+    if n == 0 or bad <= n / 5: return None
+    kinds = c.failures()
+    top = kinds.most_common(1)[0][0] if kinds else "unknown"
+    remedy = FAIL_REMEDY.get(top, "look at the frames of the failed pairs (EssentialCache.reason)")
+    return (f"warning: {seq.name}: {bad} of {n} pairs ({100 * bad / n:.0f}%) have no five-point E ("
+            + ", ".join(f"{k} x{v}" for k, v in kinds.most_common()) + f"), so the epipolar weight is off (1) for them; "
+            f"remedy: {remedy}")
+
+def _fivepoint_choice(values):
+    if values is None: return "auto"
+    if len(values) == 1 and values[0] in ("auto", "full", "train"): return values[0]
+    try:
+        h, w = (int(v) for v in values)
+        if min(h, w) >= 8: return (h, w)
+    except ValueError: pass
+    raise ValueError(f"--fivepoint-size: expected auto, full, train or H W (pixels), got {' '.join(values)}")
+
 def cli_prepare(argv: list[str] | None = None) -> int:
-    "Prepare a dataset for training: (optionally) resized frames, and the five-point cache of every sequence."
+    "Prepare a dataset for training: the measured motion, the snippets' sources, the five-point cache and the resized frames of every sequence."
     p = argparse.ArgumentParser(prog="epipolar-sfm prepare", description=cli_prepare.__doc__,
                                 usage="%(prog)s DATA [--K FX FY CX CY] [--size H W] [--workers N] [--overwrite] [options]")
     p.add_argument("data", help="KITTI raw root, KITTI odometry root (or synthetic world), SfMLearner-prepared folder, "
                                 "or a folder of your own frames (*.png|*.jpg, or subfolders of them: one sequence each)")
-    p.add_argument("--layout", default="auto", choices=["auto", *READERS])
+    p.add_argument("--layout", default="auto", choices=["auto", *READERS], help="dataset layout (default: recognised from the files)")
     p.add_argument("--K", nargs=4, type=float, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="intrinsics of a folder of frames, in pixels at the frames' resolution (stored as DATA/K.txt)")
     p.add_argument("--split", default="eigen_zhou_train", help="raw only: prepare the drives of this split (or 'all')")
-    p.add_argument("--size", nargs=2, type=int, default=[128, 416], metavar=("H", "W"), help="training size")
+    p.add_argument("--size", nargs=2, type=int, default=[128, 416], metavar=("H", "W"),
+                   help="training size in pixels (the resized frames and the motion thresholds are at this size)")
+    p.add_argument("--fivepoint-size", nargs="+", default=None, metavar="SIZE",
+                   help="where E is estimated: auto (the original frames, at most 832 pixels wide: as accurate as full "
+                        "resolution, measured), full, train (the training size), or H W in pixels")
+    p.add_argument("--cache-at-full-resolution", action="store_true", help="the same as --fivepoint-size full")
+    p.add_argument("--min-flow", type=float, default=MotionPlan.min_flow,
+                   help="pixels (at the training size) the nearest source must move; slower footage gets sources further apart")
+    p.add_argument("--max-stride", type=int, default=MotionPlan.max_stride, help="farthest source, in frames")
+    p.add_argument("--static-flow", type=float, default=MotionPlan.static_flow,
+                   help="pixels (at the training size) under which a snippet's camera counts as standing still (left out)")
+    p.add_argument("--no-motion-plan", action="store_true", help="every snippet at stride 1, none left out")
+    p.add_argument("--no-frame-store", action="store_true", help="do not write the frames resized for training (the loader then decodes the originals)")
     p.add_argument("--resized-out", default=None, help="also write the frames resized to --size here (odometry layout)")
-    p.add_argument("--cache-at-full-resolution", action="store_true", help="estimate E on the original frames")
     p.add_argument("--workers", type=int, default=None, help="processes for the five-point cache (default: all cores; 0: this process)")
     p.add_argument("--overwrite", action="store_true", help="replace five-point caches built with other settings")
     p.add_argument("--eigen-gt", action="store_true", help="raw only: also write DATA/gt_depths.npz, the velodyne depth "
                                                             "of the 697 Eigen test images that eval-depth reads")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     a = p.parse_args(argv)
     if min(a.size) < 8: p.error(f"--size: expected H W of at least 8 pixels each, got {a.size}")
     if a.workers is not None and a.workers < 0: p.error(f"--workers: expected 0 or more, got {a.workers}")
     if a.K is not None and not (a.K[0] > 0 and a.K[1] > 0 and np.isfinite(a.K).all()):
         p.error(f"--K: expected FX FY CX CY in pixels with FX, FY > 0, got {' '.join(f'{x:g}' for x in a.K)}")
+    try:
+        choice = "full" if a.cache_at_full_resolution else _fivepoint_choice(a.fivepoint_size)
+        plan = None if a.no_motion_plan else MotionPlan(a.min_flow, a.max_stride, a.static_flow)
+    except ValueError as e: p.error(str(e))
     size = tuple(a.size)
     layout = detect_layout(a.data) if a.layout == "auto" else a.layout       # ValueError naming DATA
     if a.K is not None:
@@ -533,21 +947,34 @@ def cli_prepare(argv: list[str] | None = None) -> int:
         seqs = [s for i, s in enumerate(seqs) if i in keep]
         print(f"{len(seqs)} of {len(ds.sequences)} drives have targets in split {a.split}")
     if a.resized_out: make_dir(a.resized_out, "output folder (--resized-out)")
-    failed = []
+    failed, total = [], Counter()
     for seq in seqs:
         try:
             if a.resized_out: seq = write_resized(seq, a.resized_out, size, progress=not a.no_progress)
-            c = build_cache(seq, size=None if a.cache_at_full_resolution else size, workers=a.workers,
+            fsize = fivepoint_size(seq.size, choice, size)
+            c = build_cache(seq, size=fsize, train_size=size, motion=plan, workers=a.workers,
                             progress=not a.no_progress, overwrite=a.overwrite)
             print(c.summary())
+            pl = c.plan
+            total.update(used=pl["items"], candidates=pl["candidates"])
+            line = f"{seq.name}: {pl['items']} of {pl['candidates']} snippets used"
+            if pl["excluded"]: line += "; left out: " + ", ".join(f"{k} x{v}" for k, v in pl["excluded"].items())
+            line += "; source strides (by measured motion): " + ", ".join(f"{k} x{v}" for k, v in sorted(pl["strides"].items()))
+            print(line)
+            w = _failure_warning(c, seq)
+            if w: print(w, file=sys.stderr)
+            if not a.no_frame_store: write_frame_store(seq, size, progress=not a.no_progress)
         except ValueError as e:                 # bad data in one sequence never ends a long run
             failed.append(seq.name); print(f"epipolar-sfm prepare: {seq.name}: {e}", file=sys.stderr)
         except (OSError, KeyboardInterrupt):    # a full disk, Ctrl-C: stop (finished work is kept)
             raise
         except Exception:                       # a bug: show it, and go on with the other sequences
             failed.append(seq.name); traceback.print_exc()
-    print(f"prepared {len(seqs) - len(failed)} of {len(seqs)} sequences" + (f"; failed: {failed}" if failed else ""))
+    msg = f"prepared {len(seqs) - len(failed)} of {len(seqs)} sequences"
+    if total["candidates"]: msg += f" ({total['used']} of {total['candidates']} snippets to train on)"
+    print(msg + (f"; failed: {failed}" if failed else ""))
     if a.eigen_gt:
         if not isinstance(ds, KittiRaw): p.error(f"--eigen-gt: only for a KITTI raw root; {a.data} has the {layout} layout")
         print(f"Eigen test ground truth: {export_eigen_gt(a.data, progress=not a.no_progress)}")
     return 1 if failed else 0
+

@@ -311,6 +311,21 @@ def _covers(cache, cfg: dict, frames, pairs) -> bool:
     if not all(p in cache.index for p in pairs): return False
     return all(cache.frame_path(i) == Path(f).resolve() for i, f in enumerate(frames))
 
+def _extendable(cache, cfg: dict, frames) -> dict | None:
+    """If `cache` was built from the same frames and settings (other pairs), its results by work unit (as
+    `_read_parts` gives them), so that only the pairs it lacks are computed; else None."""
+    strip = lambda c: {k: v for k, v in c.items() if k not in ("frames", "pairs")}
+    if strip(cache.config) != strip(json.loads(json.dumps(cfg))) or len(cache.frames) != len(frames): return None
+    if not all(cache.frame_path(i) == Path(f).resolve() for i, f in enumerate(frames)): return None
+    out = {}
+    for k, (a, b) in enumerate(cache.pairs.tolist()):
+        ok, R, t = bool(cache.ok[k]), cache.R[k], cache.t[k]
+        if cfg["symmetric"] and a > b:
+            a, b = b, a
+            if ok: R, t = R.T, -R.T @ t
+        out.setdefault((a, b), (ok, R, t, int(cache.inliers[k]), int(cache.n_matches[k]), cache.reason[k]))
+    return out
+
 def _config_diff(old: dict, new: dict, limit: int = 4) -> str:
     "The settings that differ between two cache configurations, as 'key: old -> new' (at most `limit`)."
     new = json.loads(json.dumps(new))
@@ -402,6 +417,7 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                opencv=cv2.__version__.split(".")[0])
     cfg, chash = _config(frames, K, pairs, size, image_size, est, symmetric)
 
+    prior = {}                                     # results taken over from an existing cache that is extended
     if out_path.exists() and not overwrite:
         try: cache = load_essential_cache(out_path)
         except UnreadableCacheError as e:
@@ -410,7 +426,12 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
             if cache.config_hash == chash or _covers(cache, cfg, frames, pairs):
                 cache.stats = dict(n_pairs=len(pairs), n_computed=0, n_resumed=len(pairs), seconds=time.time() - t_start)
                 return cache
-            raise ValueError(f"{out_path}: exists and was built with other settings ({_config_diff(cache.config, cfg)}); "
+            prior = _extendable(cache, cfg, frames)
+            if prior is not None:                  # same frames and settings, other pairs: add only the missing ones
+                old = [tuple(map(int, q)) for q in cache.pairs.tolist()]
+                pairs = old + sorted(set(pairs) - set(old))
+                cfg, chash = _config(frames, K, pairs, size, image_size, est, symmetric)
+            else: raise ValueError(f"{out_path}: exists and was built with other settings ({_config_diff(cache.config, cfg)}); "
                              "rerun with --overwrite to replace it (overwrite=True from Python), or use another "
                              "output folder")
 
@@ -428,7 +449,7 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     if not (parts / "config.json").exists():
         from epipolar_sfm.core import atomic_write_text
         with writing(parts / "config.json"): atomic_write_text(parts / "config.json", json.dumps(dict(config_hash=chash, config=cfg)))
-    done = _read_parts(parts)
+    done = {**prior, **_read_parts(parts)}
     n_resumed_units = sum(u in done for u in units)
     todo = [u for u in units if u not in done]
     next_id = 1 + max([int(p.stem.split("_")[1]) for p in parts.glob("chunk_*.npz")] or [-1])
@@ -522,7 +543,7 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
         stack.close()
         if bar: bar.close()
 
-    done = _read_parts(parts)
+    done = {**prior, **_read_parts(parts)}
     missing = [u for u in units if u not in done]
     if missing: raise RuntimeError(f"{len(missing)} pairs have no result in {parts} (e.g. {missing[0]}); rerun to resume")
     M = len(pairs)

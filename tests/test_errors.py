@@ -14,7 +14,7 @@ How to extend it (a new subcommand, or a new mistake a user makes), add a `Case`
 
     Case("train: data folder missing", ["train", "--data", "{t}/nope", "--out", "{t}/run"], 1, ["{t}/nope"]),
     Case("eval-depth: cache cut short", ["eval-depth", "{t}/run", "--data", "{t}/odo"], 0, ["essential_"],
-         setup=lambda t: (odometry(t), cache(t), truncate(t / "odo/sequences/00/essential_image_2_208x64.npz"))),
+         setup=lambda t: (odometry(t), cache(t), truncate(t / "odo/sequences/00/essential_image_2_full.npz"))),
 
 * `argv`: the arguments after `epipolar-sfm`; `{t}` is the case's scratch folder (also the working directory).
 * `setup(t)`: builds the bad input in `t` with the helpers below: `odometry(t)` (a KITTI odometry tree `t/odo`,
@@ -53,7 +53,8 @@ HW = (64, 208)
 P = ["--size", "64", "208", "--workers", "0", "--no-progress"]            # prepare
 FP = ["--size", "64", "208", "--workers", "0", "--quiet"]                 # fivepoint
 S = ["--sequences", "1", "--frames", "3", "--size", "32x104", "--quiet"]  # synth
-CACHE = "odo/sequences/00/essential_image_2_208x64.npz"
+CACHE = "odo/sequences/00/essential_image_2_full.npz"        # prepare: E at the frames' resolution (64x208)
+CACHE_FP = "odo/sequences/00/essential_image_2_208x64.npz"    # fivepoint --size 64 208
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -96,9 +97,9 @@ def frames(t: Path, n=8, ext="png") -> Path:
 
 
 def cache(t: Path, **kw):
-    "The five-point cache of t/odo at 64x208 with prepare's pairs (kw: other settings, e.g. threshold=2.0)."
+    "The five-point cache of t/odo (at the frames' 64x208, as prepare builds it) with prepare's pairs (kw: other settings, e.g. threshold=2.0)."
     from epipolar_sfm.data import KittiOdometry, build_cache
-    return build_cache(KittiOdometry(t / "odo").sequences[0], size=HW, workers=0, progress=False, **kw)
+    return build_cache(KittiOdometry(t / "odo").sequences[0], size=None, train_size=HW, workers=0, progress=False, **kw)
 
 
 def truncate(path: Path, keep: float = 0.5):
@@ -231,6 +232,10 @@ CASES = [
     Case("prepare: --size with one number", ["prepare", "{t}/odo", "--size", "64"], 2, ["argument --size: expected 2 arguments"]),
     Case("prepare: --size too small", ["prepare", "{t}/odo", "--size", "4", "4"], 2, ["--size: expected H W of at least 8"]),
     Case("prepare: unknown flag", ["prepare", "{t}/odo", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+    Case("prepare: --fivepoint-size with three numbers", ["prepare", "{t}/odo", "--fivepoint-size", "1", "2", "3"], 2,
+         ["--fivepoint-size: expected auto, full, train or H W (pixels), got 1 2 3"]),
+    Case("prepare: --max-stride 0", ["prepare", "{t}/odo", "--max-stride", "0"], 2, ["max_stride: expected an integer >= 1, got 0"]),
+    Case("prepare: --min-flow -1", ["prepare", "{t}/odo", "--min-flow", "-1"], 2, ["min_flow: expected >= 0 pixels, got -1.0"]),
 
     # ---- fivepoint
     Case("fivepoint: missing folder", ["fivepoint", "{t}/nope"], 1, ["epipolar-sfm fivepoint: {t}/nope: no such folder"]),
@@ -242,12 +247,12 @@ CASES = [
          setup=lambda t: (odometry(t), write(t / "odo/sequences/00/calib.txt", "P0 1 2 3\n"))),
     Case("fivepoint: a truncated frame fails its pairs", ["fivepoint", "{t}/odo", *FP], 0, ["000003.png: not a readable image (truncated PNG"],
          setup=lambda t: (odometry(t), truncate(t / "odo/sequences/00/image_2/000003.png"))),
-    Case("fivepoint: a cache cut short is rebuilt", ["fivepoint", "{t}/odo", *FP], 0, ["{t}/" + CACHE + ": unreadable five-point cache"],
-         setup=lambda t: (odometry(t), _fp_cache(t), truncate(t / CACHE))),
+    Case("fivepoint: a cache cut short is rebuilt", ["fivepoint", "{t}/odo", *FP], 0, ["{t}/" + CACHE_FP + ": unreadable five-point cache"],
+         setup=lambda t: (odometry(t), _fp_cache(t), truncate(t / CACHE_FP))),
     Case("fivepoint: a cache of another version is rebuilt", ["fivepoint", "{t}/odo", *FP], 0, ["cache format_version 7"],
-         setup=lambda t: (odometry(t), _fp_cache(t), _set_version(t / CACHE, 7))),
+         setup=lambda t: (odometry(t), _fp_cache(t), _set_version(t / CACHE_FP, 7))),
     Case("fivepoint: a cache of other settings is kept without --overwrite", ["fivepoint", "{t}/odo", "--threshold", "1", *FP], 1,
-         ["{t}/" + CACHE + ": exists and was built with other settings (est.threshold: 0.5 -> 1.0)", "--overwrite"],
+         ["{t}/" + CACHE_FP + ": exists and was built with other settings (est.threshold: 0.5 -> 1.0)", "--overwrite"],
          setup=lambda t: (odometry(t), _fp_cache(t))),
     Case("fivepoint: --out-dir that cannot be created", ["fivepoint", "{t}/odo", "--out-dir", "{t}/afile/sub", *FP], 1,
          ["{t}/afile/sub: cannot create the output folder (--out-dir)", "afile is a file"], setup=lambda t: (odometry(t), afile(t))),
@@ -286,6 +291,13 @@ CASES = [
     Case("predict: a checkpoint that is junk", ["predict", "{t}/junk.pt", "{t}/a.png", "{t}/b.png", "--out", "{t}/o"], 1,
          ["{t}/junk.pt: not a readable checkpoint"], setup=lambda t: write(t / "junk.pt", b"\x00junk" * 100)),
     Case("predict: --every 0", ["predict", "x", "y", "--every", "0", "--out", "o"], 2, ["--every"]),
+    Case("export: missing run", ["export", "{t}/nope", "--out", "{t}/d.onnx"], 1, ["{t}/nope: no such checkpoint file or run folder"]),
+    Case("export: a checkpoint that is junk", ["export", "{t}/junk.pt", "--out", "{t}/d.onnx"], 1,
+         ["{t}/junk.pt: not a readable checkpoint"], setup=lambda t: write(t / "junk.pt", b"\x00junk" * 100)),
+    Case("export: --out of an unknown format", ["export", "{t}/junk.pt", "--out", "{t}/d.bin"], 1,
+         ["out: cannot tell the format from 'd.bin'", "--format onnx|torchscript"], setup=lambda t: write(t / "junk.pt", b"\x00junk" * 100)),
+    Case("export: --net disp", ["export", "x", "--out", "d.onnx", "--net", "disp"], 2, ["argument --net: invalid choice: 'disp'"]),
+    Case("export: --batch 0", ["export", "x", "--out", "d.onnx", "--batch", "0"], 2, ["--batch: expected a batch size >= 1"]),
     Case("eval-depth: missing checkpoint", ["eval-depth", "{t}/nope.pt", "--data", "{t}/odo", "--no-progress"], 1, ["{t}/nope.pt"],
          setup=odometry),
     Case("eval-depth: --data missing", ["eval-depth", "x"], 2, ["the following arguments are required: --data"]),
@@ -466,12 +478,12 @@ def test_full_disk_in_prepare(tmp_path, monkeypatch, capsys):
     with mock.patch.object(np, "savez", full):
         assert main(["prepare", str(t), *P]) == 1
     err = capsys.readouterr().err
-    parts = t / "sequences/00/essential_image_2_208x64.npz.parts"
+    parts = t / "sequences/00/essential_image_2_full.npz.parts"
     assert err == f"epipolar-sfm prepare: {parts / 'chunk_000002.npz'}: cannot write (No space left on device)\n", err
     assert sorted(p.name for p in parts.iterdir()) == ["chunk_000000.npz", "chunk_000001.npz", "config.json"]
-    assert not (t / "sequences/00/essential_image_2_208x64.npz").exists()
+    assert not (t / "sequences/00/essential_image_2_full.npz").exists()
     assert main(["prepare", str(t), *P]) == 0                      # the disk has room again: it resumes
-    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_208x64.npz") for x in (ref, t))
+    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_full.npz") for x in (ref, t))
     for k in ("pairs", "ok", "E", "R", "t", "inliers", "n_matches"): np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
 
 
@@ -539,16 +551,16 @@ def test_ctrl_c_in_prepare_and_fivepoint(tmp_path, workers):
     argv = lambda root, w=workers: [cmd, str(root), "--size", "64", "208", "--workers", w, quiet]
     ref, t = odometry(tmp_path / "r", n=12), odometry(tmp_path / "t", n=12)
     assert main(argv(ref, "0")) == 0                                # uninterrupted, in this process
-    parts = t / "sequences/00/essential_image_2_208x64.npz.parts"
+    parts = t / "sequences/00/essential_image_2_full.npz.parts"
     rc, out, err = _interrupt(argv(t), tmp_path, lambda: len(list(parts.glob("chunk_*.npz"))) >= 1, workers == "1", slow(tmp_path))
     assert rc == 130, err
     assert err.strip().splitlines()[-1] == f"epipolar-sfm {cmd}: {INTERRUPTED}" and "Traceback" not in err, err
     kept = {p.name: p.read_bytes() for p in parts.glob("chunk_*.npz")}
-    assert kept and not (t / "sequences/00/essential_image_2_208x64.npz").exists()
+    assert kept and not (t / "sequences/00/essential_image_2_full.npz").exists()
     assert not list(parts.glob(".*"))                               # no temporaries left behind
     r = cli(argv(t), tmp_path)
     assert r.returncode == 0, r.stderr
-    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_208x64.npz") for x in (ref, t))
+    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_full.npz") for x in (ref, t))
     for k in ("pairs", "ok", "E", "R", "t", "inliers", "n_matches"): np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
     assert a.reason == b.reason
 
