@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from tqdm.auto import tqdm as _tqdm_auto
+from tqdm.std import tqdm as _tqdm_std
 
 # %% auto #0
 __all__ = ['finite_checks', 'check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'file_sha256',
-           'atomic_write_verified', 'FolderBusy', 'folder_lock', 'tqdm', 'get_device', 'repo_root', 'shared_dir',
-           'fixture']
+           'atomic_write_verified', 'FolderBusy', 'folder_lock', 'PlainTqdm', 'tqdm', 'get_device', 'repo_root',
+           'shared_dir', 'fixture']
 
 # %% ../nbs/00_core.ipynb #37f5d2f7
 _FINITE_CHECKS = [True]
@@ -152,21 +153,16 @@ def _isatty(stream) -> bool:
     try: return bool(stream.isatty())
     except Exception: return False
 
-class tqdm(_tqdm_auto):
-    """`tqdm.auto.tqdm` on a terminal or in a notebook; when the stream is not a terminal (a log file), a plain line at
-    most every `log_percent` percent or `log_seconds` seconds, and at the end."""
+class PlainTqdm(_tqdm_std):
+    "tqdm that prints a plain line at most every `log_percent` percent or `log_seconds` seconds, and at the end."
     log_percent, log_seconds = 10, 60.0
 
     def __init__(self, *args, **kwargs):
-        stream = kwargs.get("file") or sys.stderr
-        self._plain = not _tqdm_auto.__module__.startswith("tqdm.notebook") and not _isatty(stream)
-        self._shown = (None, -1, 0.0)               # (n, percent step, time) of the last line printed
-        self._closing = False
-        if self._plain: kwargs["dynamic_ncols"] = False
+        self._shown, self._closing = (None, -1, 0.0), False   # (n, percent step, time) of the last line printed
+        kwargs["dynamic_ncols"] = False
         super().__init__(*args, **kwargs)
 
     def display(self, msg=None, pos=None):
-        if not self._plain: return super().display(msg, pos)
         if msg == "": return False                  # a request to clear the bar: nothing to clear
         d = self.format_dict
         n, total, now = d["n"], d["total"], time.time()
@@ -179,15 +175,23 @@ class tqdm(_tqdm_auto):
         self._shown = (n, step, now)
         return True
 
-    def clear(self, nolock=False):
-        if not self._plain: super().clear(nolock)
+    def clear(self, nolock=False): pass
 
     def close(self):
-        if self._plain and not self.disable:
+        if not self.disable:
             self._closing = True
             self.display()
             self.leave = False                      # tqdm's own close would add a blank line
         super().close()
+
+class tqdm(_tqdm_auto):
+    """`tqdm.auto.tqdm` on a terminal and as a notebook widget; a `PlainTqdm` when the stream is not a terminal (a log
+    file, a pipe), also for a `file=` given in a notebook."""
+    def __new__(cls, *args, **kwargs):
+        f = kwargs.get("file")
+        widget = f is None and _tqdm_auto.__module__.startswith("tqdm.notebook")
+        if not widget and not _isatty(f if f is not None else sys.stderr): return PlainTqdm(*args, **kwargs)
+        return super().__new__(cls, *args, **kwargs)
 
 # %% ../nbs/00_core.ipynb #7f1612b8
 def get_device(device: str | torch.device | None = "auto") -> torch.device:

@@ -76,13 +76,13 @@ def export_model(model_or_ckpt, out, format: str | None = None, net: str = "dept
     or TorchScript (`format`, else from the suffix: .onnx, .pt). The input size is the training size; the batch is
     dynamic unless `batch` fixes it. ONNX files are checked with `onnx.checker` and, where `onnxruntime` is installed
     and `check`, run on random views against PyTorch. Returns what was written: inputs, outputs, shapes, differences."""
-    m = model_or_ckpt if isinstance(model_or_ckpt, TrainedModel) else load_checkpoint(model_or_ckpt, device="cpu")
-    if m.device.type != "cpu": m = dataclasses.replace(m, depth_net=m.depth_net.cpu(), pose_net=m.pose_net.cpu(), device=torch.device("cpu"))
     if net not in ("depth", "pose"): raise ValueError(f"net: expected depth or pose, got {net!r}")
     if batch is not None and not (isinstance(batch, int) and batch >= 1):
         raise ValueError(f"batch: expected a batch size >= 1 or None (dynamic), got {batch!r}")
     out = Path(out)
     fmt = _format_of(out, format)
+    m = model_or_ckpt if isinstance(model_or_ckpt, TrainedModel) else load_checkpoint(model_or_ckpt, device="cpu")
+    if m.device.type != "cpu": m = dataclasses.replace(m, depth_net=m.depth_net.cpu(), pose_net=m.pose_net.cpu(), device=torch.device("cpu"))
     mod = (DepthExport if net == "depth" else PoseExport)(m).eval()
     H, W = m.size
     g = torch.Generator().manual_seed(0)
