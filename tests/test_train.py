@@ -137,10 +137,11 @@ def _train_cli(cfg: dict, tmp_path, name: str) -> list:
 
 
 def test_damaged_last_checkpoint_resumes_from_the_step_file(world, tmp_path):
+    "SIGKILL mid-run with a persistent DataLoader worker, last.pt cut short: the rerun gives the in-process run's weights."
     steps = 12
     full = _cfg(world, tmp_path / "full", steps=steps, ckpt_every=2)
     subprocess.run([sys.executable, "-c", _script(full)], check=True, env=_env(), timeout=300)
-    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2)
+    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2, workers=1)   # a persistent DataLoader worker too
     p = subprocess.Popen(_train_cli(cut, tmp_path, "cut"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     target = tmp_path / "cut" / "checkpoints" / "step_00000006.pt"
     t0 = time.time()
