@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -33,8 +34,9 @@ from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint
 
 # %% auto #0
 __all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'Preset', 'Job', 'study_jobs', 'make_benchmark', 'job_config',
-           'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown', 'depth_figure', 'run_ablation',
-           'cli_ablation']
+           'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown', 'depth_figure', 'real_source',
+           'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real',
+           'run_ablation', 'cli_ablation']
 
 # %% ../nbs/13_ablation.ipynb #f7e299fb
 @dataclass(frozen=True)
@@ -57,11 +59,21 @@ class Preset:
     seeds: tuple = (0, 1, 2)
     synthetic: bool = True
     precision: str = "auto"
+    frames: str | None = None          # real frames: the fixture (or --data) folder with depth/ and K.txt
+    train_range: tuple = ()            # real frames: first and last frame number trained on
+    test_range: tuple = ()             # real frames: first and last frame number scored (their lidar)
+    study: tuple | None = None         # the STUDY entries of this preset (None: all), every one with every seed
+    pose_data: str | None = None       # real frames: an odometry fixture for the pose row (final, first seed)
 
 PRESETS = {
     # this 2-core CPU: all of the study within about 75 minutes (see the measurements below)
     "synthetic-cpu": Preset(lr=1e-3),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
+    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; runs of 15 minutes
+    # at most on this machine (two at a time, one thread each); the pose row trains on the odometry slice (sequence 06)
+    "kitti360-cpu": Preset(lr=1e-3, steps=1500, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
+                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+"),
+                           pose_data="kitti_odometry"),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
 }
@@ -207,7 +219,7 @@ def evaluate_run(run, test_root, preset: Preset) -> dict:
 SUMMARY_COLUMNS = ["depth_abs_rel", "depth_sq_rel", "depth_rmse", "depth_rmse_log", "depth_a1", "moving_abs_rel",
                    "low_texture_abs_rel", "pose_ate", "pose_atde"]
 
-def summarize_runs(rows: list) -> "pd.DataFrame":
+def summarize_runs(rows: list, extra=()) -> "pd.DataFrame":
     "One row per study entry: mean and std over seeds of each metric, and the number of seeds."
     import pandas as pd
     df = pd.DataFrame(rows)
@@ -216,7 +228,7 @@ def summarize_runs(rows: list) -> "pd.DataFrame":
     for n in order:
         g = df[df.name == n]
         r = dict(name=n, variant=g.variant.iloc[0], seeds=len(g), steps=int(g.steps.max()))
-        for c in SUMMARY_COLUMNS + ["const_abs_rel", "fivepoint_atde"]:
+        for c in SUMMARY_COLUMNS + ["const_abs_rel", "fivepoint_atde", *extra]:
             if c in g:
                 r[c] = float(g[c].mean()); r[c + "_std"] = float(g[c].std(ddof=1)) if len(g) > 1 else float("nan")
         out.append(r)
@@ -290,14 +302,217 @@ def depth_figure(runs: dict, test_root, path, frames=(5, 20, 35), cmap: str = "m
     return path
 
 
+# %% ../nbs/13_ablation.ipynb #6f12db43
+def _frame_number(path) -> float | None:
+    m = re.findall(r"\d+(?:\.\d+)?", Path(str(path)).stem)
+    return float(m[-1]) if m else None
+
+def real_source(preset: Preset, data=None) -> Path:
+    "The frame folder (with depth/ and K.txt) that a real-frames preset trains and scores on: `data`, else its fixture."
+    from epipolar_sfm.core import fixture
+    src = Path(data) if data is not None else fixture(preset.frames)
+    if src is None:
+        raise FileNotFoundError(f"--data: the preset needs the frame folder of shared/fixtures/{preset.frames} (frames/ + depth/ "
+                                "+ K.txt), which is not here; pass --data FOLDER (frames with depth/ beside them and K.txt)")
+    if not Path(src).is_dir(): raise FileNotFoundError(f"{src}: frame folder not found (--data)")
+    return Path(src)
+
+def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 1, progress: bool = True) -> tuple:
+    """The data of a real-frames preset under `out`: the training frames (`preset.train_range`, by the number in their
+    names) copied with K, prepared as `epipolar-sfm prepare` does (motion plan, five-point cache, resized frames);
+    the held-out frames are scored in the source folder itself (their 2-view partner is the frame before, which may
+    be a training frame: an image, never its depth). With `preset.pose_data`, a copy of that odometry tree, prepared,
+    for the pose row. Resumable. Returns (train root, source folder, frame selection of the test, pose root or None)."""
+    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_K_file, write_frame_store
+    from epipolar_sfm.core import fixture
+    out = Path(out)
+    src = real_source(preset, data)
+    seqs = [s for s in FrameFolder(src).sequences if s.depth is not None]
+    if not seqs: raise ValueError(f"{src}: no frames with a depth/ folder of ground truth (see data.FrameFolder)")
+    seq = seqs[0]
+    lo, hi = preset.train_range
+    pick = [f for f in seq.frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
+    if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} (train_range); a snippet needs 3")
+    train = out / "train"
+    train.mkdir(parents=True, exist_ok=True)
+    for f in pick:
+        if not (train / f.name).exists(): shutil.copyfile(f, train / f.name)
+    write_K_file(train / "K.txt", seq.K)
+    tseq = FrameFolder(train).sequences[0]
+    if not any(tseq.root.glob(f"essential_{tseq.camera}_*.npz")):
+        build_cache(tseq, size=fivepoint_size(tseq.size), train_size=tuple(preset.size), workers=workers, progress=progress)
+    write_frame_store(tseq, tuple(preset.size), progress=progress)
+    pose_root = None
+    if preset.pose_data:
+        odo = fixture(preset.pose_data)
+        if odo is not None:
+            pose_root = out / "odometry"
+            if not (pose_root / "poses").is_dir():
+                tmp = out / ".odometry.tmp"
+                shutil.rmtree(tmp, ignore_errors=True); shutil.copytree(odo, tmp); tmp.rename(pose_root)
+            for s in KittiOdometry(pose_root).sequences:
+                if not any(s.root.glob(f"essential_{s.camera}_*.npz")):
+                    build_cache(s, size=fivepoint_size(s.size), train_size=tuple(preset.size), workers=workers, progress=progress)
+                write_frame_store(s, tuple(preset.size), progress=progress)
+    return train, src, f"{preset.test_range[0]}-{preset.test_range[1]}", pose_root
+
+def evaluate_real_run(run, src, frames: str, preset: Preset) -> dict:
+    "Depth of a run's last checkpoint on the held-out frames of a real-frames preset, against their lidar."
+    run = Path(run)
+    m = load_checkpoint(run / "checkpoints" / "last.pt", device="cpu")
+    d = evaluate_depth(m, src, frames=frames, max_depth=80.0, extra_caps=(), keep_per_image=True, out_dir=run / "eval")
+    row = dict(run=run.name, name=None, variant=m.cfg.variant, seed=m.cfg.seed, steps=m.step, checkpoint=m.sha,
+               loss=json.dumps(m.cfg.loss, sort_keys=True), n_images=d["n_images"])
+    for k, v in d["model"].items(): row[f"depth_{k}"] = v
+    row["const_abs_rel"] = d["constant"]["abs_rel"]
+    log = run / "log.csv"
+    if log.is_file():
+        import pandas as pd
+        lg = pd.read_csv(log)
+        tr = lg[lg.kind == "train"] if "kind" in lg else lg
+        if len(tr): row["train_minutes"] = float(tr.elapsed_s.iloc[-1]) / 60
+        if "epi_share" in tr and len(tr): row["epi_share"] = float(tr.epi_share.mean())
+    return row
+
+def evaluate_pose_run(run, pose_root) -> dict:
+    "Snippet ATE, RMSE and ATDE of a run's last checkpoint on an odometry tree, with the five-point baseline's ATDE."
+    m = load_checkpoint(Path(run) / "checkpoints" / "last.pt", device="cpu")
+    p = evaluate_pose(m, pose_root, sequences=None, write_trajectories=False, out_dir=Path(run) / "eval")
+    rows = []
+    for name, s in p["sequences"].items():
+        g = lambda k: (s.get(k) or {}).get("mean")
+        rows.append(dict(sequence=name, frames=s.get("n_frames"), steps=m.step, ate=g("ate"), rmse=g("rmse"), atde=g("atde"),
+                         fivepoint_atde=((s.get("five_point") or {}).get("atde") or {}).get("mean")))
+    return rows[0] if len(rows) == 1 else dict(rows=rows)
+
+def real_markdown(summary, pose: dict | None, command: str, budget: str) -> str:
+    "The real-frames table: measured rows (mean ± std over seeds) against the lidar, the constant depth, and the pose row."
+    lines = [f"Measured: {budget}; command: `{command}`. Mean ± std over the seeds; depth of the last checkpoint (no "
+             "selection) on the held-out frames after per-image median scaling against the projected lidar, cap 80 m, "
+             "no crop.", "",
+             "| run | seeds | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | minutes per run | learns? |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    const = float(summary.const_abs_rel.iloc[0])
+    for _, r in summary.iterrows():
+        g = lambda c, d=3: _pm(r.get(c), r.get(c + "_std"), d)
+        m, s = r.get("depth_abs_rel"), r.get("depth_abs_rel_std")
+        s = 0.0 if s is None or (isinstance(s, float) and math.isnan(s)) else s
+        verdict = "yes" if m + 2 * s < const else ("no: not better than a constant" if m >= const else "unclear (within 2 std of the constant)")
+        lines.append(f"| {r['name']} | {r['seeds']} | {g('depth_abs_rel')} | {g('depth_sq_rel')} | {g('depth_rmse', 2)} | "
+                     f"{g('depth_rmse_log')} | {g('depth_a1')} | {g('train_minutes', 1)} | {verdict} |")
+    lines.append(f"| constant depth | | {_pm(const, None)} | | | | | | |")
+    if pose:
+        lines += ["", "Pose, trained and scored on the real odometry slice (KITTI sequence 06, 51 frames; in-sample, one seed): "
+                  "snippet ATE (SfMLearner's protocol, m, 3 frames), plain RMSE (m), ATDE (rad).", "",
+                  "| run | steps | ATE | RMSE | ATDE | five-point ATDE |", "|---|---|---|---|---|---|",
+                  f"| final | {pose.get('steps')} | {_pm(pose.get('ate'), None, 4)} | {_pm(pose.get('rmse'), None, 4)} | "
+                  f"{_pm(pose.get('atde'), None, 4)} | {_pm(pose.get('fivepoint_atde'), None, 4)} |"]
+    return "\n".join(lines) + "\n"
+
+def lidar_figure(runs: dict, src, frames, path, cmap: str = "magma") -> Path:
+    "Image, its lidar points and each run's predicted inverse depth (median-scaled to the lidar), one row per frame."
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from epipolar_sfm.data import FrameFolder, read_gt_depth
+    seq = [s for s in FrameFolder(src).sequences if s.depth is not None][0]
+    idx = [i for i, f in enumerate(seq.frames) if _frame_number(f) in set(map(float, frames))]
+    models = {name: load_checkpoint(Path(r) / "checkpoints" / "last.pt", device="cpu") for name, r in runs.items()}
+    cols = 2 + len(models)
+    fig, axes = plt.subplots(len(idx), cols, figsize=(3.2 * cols, 1.05 * len(idx) + 0.4), squeeze=False)
+    for i, f in enumerate(idx):
+        img = read_frame(seq.frames[f])
+        gt = read_gt_depth(seq.depth[f], seq.depth_scale)
+        ok = (gt > 1e-3) & (gt < 80)
+        inv_gt = 1 / gt[ok]
+        lo, hi = np.percentile(inv_gt, [2, 98])
+        ys, xs = np.nonzero(ok)
+        axes[i, 0].imshow(img)
+        axes[i, 1].imshow(img * 0.35 / 255 + 0.0)
+        axes[i, 1].scatter(xs, ys, c=inv_gt, s=0.15, cmap=cmap, vmin=lo, vmax=hi, linewidths=0)
+        titles = ["image", "lidar (inverse depth)"]
+        for j, (name, m) in enumerate(models.items()):
+            srcs = [read_frame(seq.frames[k]) for k in source_indices(f, len(seq), m.n_views)]
+            D = predict_depth(m, img, (srcs[0] if m.n_views == 2 else srcs) if m.n_views > 1 else None)
+            if D.shape != gt.shape: D = cv2.resize(D, gt.shape[::-1], interpolation=cv2.INTER_LINEAR)
+            D = D * np.median(gt[ok]) / np.median(D[ok])
+            axes[i, 2 + j].imshow(1 / D, cmap=cmap, vmin=lo, vmax=hi)
+            titles.append(name)
+        for j, ax in enumerate(axes[i]):
+            ax.set_xticks([]); ax.set_yticks([])
+            if i == 0: ax.set_title(titles[j], fontsize=8)
+        axes[i, 0].set_ylabel(Path(str(seq.frames[f])).stem, fontsize=7)
+    fig.tight_layout(pad=0.2)
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp: fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return path
+
+# %% ../nbs/13_ablation.ipynb #5fe83c0c
+def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command: str = "", progress: bool = True) -> dict:
+    """A real-frames preset (e.g. `kitti360-cpu`): prepare the data, train every entry of `p.study` with every seed
+    (resumable), score the last checkpoints on the held-out frames against the lidar, train `final` on the odometry
+    slice for the pose row, and write results.csv, summary.csv, real_table.md, lidar_depth.png, pose.json, meta.json."""
+    import pandas as pd
+    out = Path(out)
+    t0 = time.time()
+    train_root, src, test_frames, pose_root = make_real_benchmark(out / "data", p, data, progress=progress)
+    names = list(p.study) if only is None else [n for n in p.study if n in only]
+    if only is not None and set(only) - set(p.study) - {"pose"}:
+        raise ValueError(f"--only: unknown entries {sorted(set(only) - set(p.study) - {'pose'})}; this preset's: "
+                         f"{list(p.study)} and pose")
+    spec = {n: (v, loss) for n, v, loss, _ in STUDY}
+    jobs = [Job(n, spec[n][0], tuple(sorted(spec[n][1].items())), int(s)) for n in names for s in seeds]
+    cfgs = [job_config(j, p, train_root, None, out / "runs") for j in jobs]
+    pose_cfg = None
+    if pose_root is not None and (only is None or "pose" in only):
+        pj = Job("final pose", "final", (), int(seeds[0]))
+        pose_cfg = job_config(pj, p, pose_root, None, out / "runs")
+    status = run_jobs(cfgs + ([pose_cfg] if pose_cfg else []), p.parallel, p.threads, progress)
+    rows = []
+    for j, c in zip(jobs, cfgs):
+        if status.get(str(c.out)): continue
+        r = evaluate_real_run(c.out, src, test_frames, p); r["name"] = j.name
+        rows.append(r)
+    pose = None
+    if pose_cfg is not None and not status.get(str(pose_cfg.out)):
+        pose = evaluate_pose_run(pose_cfg.out, pose_root)
+    res = dict(out=str(out), runs=len(cfgs) + (pose_cfg is not None), failed=[k for k, v in status.items() if v],
+               seconds=time.time() - t0)
+    if rows:
+        df = pd.DataFrame(rows)
+        summary = summarize_runs(rows, extra=("train_minutes", "epi_share"))
+        budget = (f"{Path(src).name}: trained on frames {p.train_range[0]}-{p.train_range[1]}, scored on {test_frames} "
+                  f"({p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}, lr {p.lr}, "
+                  f"{p.parallel} runs at a time with {p.threads} thread each")
+        md = real_markdown(summary, pose, command or "epipolar-sfm ablation --preset kitti360-cpu", budget)
+        with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
+        with atomic_path(out / "summary.csv", suffix=".csv") as tmp: summary.to_csv(tmp, index=False)
+        atomic_write_text(out / "real_table.md", md)
+        if pose is not None: atomic_write_text(out / "pose.json", json.dumps(pose, indent=1, default=float) + "\n")
+        firsts = {}
+        for j, c in zip(jobs, cfgs):
+            if j.name not in firsts and not status.get(str(c.out)): firsts[j.name] = c.out
+        lo, hi = p.test_range
+        lidar_figure(firsts, src, (lo + 1, (lo + hi) // 2, hi - 1), out / "lidar_depth.png")
+        atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), command=command,
+                                                             seconds=res["seconds"]), indent=1) + "\n")
+        if results is not None:
+            results = Path(results); results.mkdir(parents=True, exist_ok=True)
+            for f in ("results.csv", "summary.csv", "real_table.md", "lidar_depth.png", "pose.json", "meta.json"):
+                if (out / f).exists(): shutil.copyfile(out / f, results / f)
+        res.update(summary=summary, table=md)
+    return res
+
 # %% ../nbs/13_ablation.ipynb #4cdcc7ae
 def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
                  only=None, results=None, command: str = "", progress: bool = True) -> dict:
     """The whole study: benchmark data, every run (resumable), evaluation, `results.csv`, `summary.csv`,
     `ablation_table.md` and `depth_maps.png` under `out` (and copied to `results` when given)."""
-    p = PRESETS[preset] if isinstance(preset, str) else preset
     if isinstance(preset, str) and preset not in PRESETS: raise ValueError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
+    p = PRESETS[preset] if isinstance(preset, str) else preset
     seeds = tuple(p.seeds if seeds is None else seeds)
+    if p.frames is not None: return run_real(out, p, seeds, data, only, results, command, progress)
     out = Path(out)
     t0 = time.time()
     if p.synthetic:
@@ -350,7 +565,8 @@ def cli_ablation(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default="synthetic-cpu", choices=sorted(PRESETS))
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default: the preset's, 0 1 2)")
     ap.add_argument("--world-seed", type=int, default=0, help="seed of the synthetic benchmark world")
-    ap.add_argument("--data", default=None, help="kitti preset: the KITTI raw root")
+    ap.add_argument("--data", default=None, help="kitti preset: the KITTI raw root; kitti360-cpu: a frame folder with depth/ "
+                                                 "and K.txt (default: the shared KITTI-360 slice)")
     ap.add_argument("--out", default="runs/ablation")
     ap.add_argument("--only", nargs="+", default=None, help="run only these study entries (e.g. final no-epi)")
     ap.add_argument("--steps", type=int, default=None, help="override the preset's steps per run")

@@ -291,9 +291,15 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
             src0 = torch.stack(srcs[:S])            # (S, B, C, h, w)
             e_id = (tgt[None] - src0).abs().mean(2).reshape(S * B, 1, h, w_)
             if cfg.ssim: e_id = e_id + cfg.lambda_ssim * _dssim_map(tgt, tgt_stats, src0, S, B, C, h, w_)
-            e_id = e_id.reshape(S, B, 1, h, w_).min(0).values
-            keep = keep & (e < e_id[None])
-        photo = per_img(torch.where(keep, e, torch.zeros_like(e)), keep.to(err.dtype), L)
+            e_id = e_id.reshape(S, B, 1, h, w_).min(0).values[None].expand_as(e)
+            keep = keep & (e < e_id)
+            # monodepth2: every pixel pays min(warped, unwarped); where not warping explains it better the pixel
+            # pays the unwarped error, a constant: no gradient, but the mean stays over all pixels, so predicting
+            # no motion (every pixel masked) costs the full identity error instead of nothing
+            e = torch.where(keep, e, e_id)
+            photo = per_img(e, torch.ones_like(e), L)
+        else:
+            photo = per_img(torch.where(keep, e, torch.zeros_like(e)), keep.to(err.dtype), L)
         return photo, ssim_t, w_sum, w_cnt, keep.to(err.dtype).mean().detach() * G
     photo = per_img(err * w if w is not None else err, m, G)
     if d is not None: ssim_t = per_img(d * w if (w is not None and cfg.epipolar_on_ssim) else d, m, G)
@@ -374,6 +380,7 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
         total = photo + cfg.lambda_smooth * smooth + cfg.lambda_ssim * ssim_t + cfg.lambda_depth * depth_t
         terms = dict(photo=photo, ssim=ssim_t, smooth=smooth, depth=depth_t, total=total,
                      epi_weight=w_sum / w_cnt.clamp(min=1) if cfg.epipolar else target.new_ones(()),
+                     epi_share=E_ok.float().mean() if (cfg.epipolar and E_ok is not None) else target.new_ones(()),
                      valid=v_sum / max(n_pairs, 1))
         terms = {k: v.detach() for k, v in terms.items()}
     return total, terms
