@@ -462,7 +462,8 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
         raise ValueError(f"--only: unknown entries {sorted(set(only) - set(p.study) - {'pose'})}; this preset's: "
                          f"{list(p.study)} and pose")
     spec = {n: (v, loss) for n, v, loss, _ in STUDY}
-    jobs = [Job(n, spec[n][0], tuple(sorted(spec[n][1].items())), int(s)) for n in names for s in seeds]
+    # seed-major: the first runs give one seed of every row (a study cut short still has a whole table)
+    jobs = [Job(n, spec[n][0], tuple(sorted(spec[n][1].items())), int(s)) for s in seeds for n in names]
     cfgs = [job_config(j, p, train_root, None, out / "runs") for j in jobs]
     pose_cfg = None
     if pose_root is not None and (only is None or "pose" in only):

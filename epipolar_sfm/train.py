@@ -537,7 +537,7 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
 
 
 # %% ../nbs/07_train.ipynb #83b617d5
-LOG_FIELDS = ["kind", "step", "epoch", "elapsed_s", "lr", "total", "photo", "ssim", "smooth", "depth", "epi_weight",
+LOG_FIELDS = ["kind", "step", "epoch", "elapsed_s", "lr", "total", "photo", "ssim", "smooth", "depth", "epi_weight", "epi_share",
               "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo", "message"]
 
 class RunLog:
