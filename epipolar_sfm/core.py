@@ -118,7 +118,8 @@ def _holder(text: str) -> str:
 @contextlib.contextmanager
 def folder_lock(folder, what: str = ""):
     """Hold the lock of `folder` (created if missing) while the block runs: `FolderBusy` (one line naming the folder and
-    the holder's pid) if another live process holds it; a lock left by a dead process is taken over with a warning."""
+    the holder's pid) if another live process holds it; a lock left by a dead process is taken over with a warning.
+    A POSIX record lock: processes forked inside the block do not hold it."""
     folder = Path(folder)
     key = str(folder.resolve())
     if key in _HELD:                                  # re-entrant within this process
@@ -132,8 +133,9 @@ def folder_lock(folder, what: str = ""):
     p = folder / ".lock"
     fd = os.open(p, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        try: fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        try: fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno not in (errno.EACCES, errno.EAGAIN): raise
             raise FolderBusy(f"{folder}: in use by another process ({_holder(p.read_text(errors='replace'))}; lock file "
                              f"{p}); wait for it to end, or write into another folder") from None
         old = os.pread(fd, 4096, 0).decode(errors="replace").strip()
