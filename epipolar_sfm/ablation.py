@@ -64,16 +64,19 @@ class Preset:
     test_range: tuple = ()             # real frames: first and last frame number scored (their lidar)
     study: tuple | None = None         # the STUDY entries of this preset (None: all), every one with every seed
     pose_data: str | None = None       # real frames: an odometry fixture for the pose row (final, first seed)
+    full_seeds: tuple | None = None    # real frames: the entries trained with every seed (None: all; others: the first)
+    pose_steps: int | None = None      # real frames: steps of the pose row (None: `steps`)
 
 PRESETS = {
     # this 2-core CPU: all of the study within about 75 minutes (see the measurements below)
     "synthetic-cpu": Preset(lr=1e-3),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
-    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; runs of 15 minutes
-    # at most on this machine (two at a time, one thread each); the pose row trains on the odometry slice (sequence 06)
-    "kitti360-cpu": Preset(lr=1e-3, steps=1500, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
+    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; final with 3 seeds,
+    # the other rows with one (1000 steps: 22 minutes a run, two at a time, on the 2 GHz 2-core machine of session 3);
+    # the pose row trains on the odometry slice (sequence 06)
+    "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
                            test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+"),
-                           pose_data="kitti_odometry"),
+                           pose_data="kitti_odometry", full_seeds=("final",), pose_steps=500),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
 }
@@ -317,7 +320,7 @@ def real_source(preset: Preset, data=None) -> Path:
     if not Path(src).is_dir(): raise FileNotFoundError(f"{src}: frame folder not found (--data)")
     return Path(src)
 
-def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 1, progress: bool = True) -> tuple:
+def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0, progress: bool = True) -> tuple:
     """The data of a real-frames preset under `out`: the training frames (`preset.train_range`, by the number in their
     names) copied with K, prepared as `epipolar-sfm prepare` does (motion plan, five-point cache, resized frames);
     the held-out frames are scored in the source folder itself (their 2-view partner is the frame before, which may
@@ -463,12 +466,13 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
                          f"{list(p.study)} and pose")
     spec = {n: (v, loss) for n, v, loss, _ in STUDY}
     # seed-major: the first runs give one seed of every row (a study cut short still has a whole table)
-    jobs = [Job(n, spec[n][0], tuple(sorted(spec[n][1].items())), int(s)) for s in seeds for n in names]
+    jobs = [Job(n, spec[n][0], tuple(sorted(spec[n][1].items())), int(s)) for s in seeds for n in names
+            if s == seeds[0] or p.full_seeds is None or n in p.full_seeds]
     cfgs = [job_config(j, p, train_root, None, out / "runs") for j in jobs]
     pose_cfg = None
     if pose_root is not None and (only is None or "pose" in only):
         pj = Job("final pose", "final", (), int(seeds[0]))
-        pose_cfg = job_config(pj, p, pose_root, None, out / "runs")
+        pose_cfg = job_config(pj, dataclasses.replace(p, steps=p.pose_steps or p.steps), pose_root, None, out / "runs")
     status = run_jobs(cfgs + ([pose_cfg] if pose_cfg else []), p.parallel, p.threads, progress)
     rows = []
     for j, c in zip(jobs, cfgs):
@@ -485,7 +489,7 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
         summary = summarize_runs(rows, extra=("train_minutes", "epi_share"))
         budget = (f"{Path(src).name}: trained on frames {p.train_range[0]}-{p.train_range[1]}, scored on {test_frames} "
                   f"({p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}, lr {p.lr}, "
-                  f"{p.parallel} runs at a time with {p.threads} thread each")
+                  f"{p.parallel} run{'s' if p.parallel > 1 else ''} at a time with {p.threads} torch thread{'s' if p.threads > 1 else ''} each")
         md = real_markdown(summary, pose, command or "epipolar-sfm ablation --preset kitti360-cpu", budget)
         with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
         with atomic_path(out / "summary.csv", suffix=".csv") as tmp: summary.to_csv(tmp, index=False)
