@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from .core import atomic_path, atomic_write_text
+from .core import atomic_path, atomic_write_text, folder_lock
 from .data import KittiOdometry, build_cache
 from .eval_depth import evaluate_depth, source_indices
 from .eval_pose import evaluate_pose
@@ -514,6 +514,14 @@ def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", se
                  only=None, results=None, command: str = "", progress: bool = True) -> dict:
     """The whole study: benchmark data, every run (resumable), evaluation, `results.csv`, `summary.csv`,
     `ablation_table.md` and `depth_maps.png` under `out` (and copied to `results` when given)."""
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, "epipolar-sfm ablation"):      # one study per folder: a second one gets one line, exit 1
+        return _run_ablation(out, preset, seeds, world_seed, data, only, results, command, progress)
+
+def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
+                 only=None, results=None, command: str = "", progress: bool = True) -> dict:
+    """The whole study: benchmark data, every run (resumable), evaluation, `results.csv`, `summary.csv`,
+    `ablation_table.md` and `depth_maps.png` under `out` (and copied to `results` when given)."""
     if isinstance(preset, str) and preset not in PRESETS: raise ValueError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
     p = PRESETS[preset] if isinstance(preset, str) else preset
     seeds = tuple(p.seeds if seeds is None else seeds)
@@ -567,17 +575,17 @@ def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", se
 def cli_ablation(argv: list[str] | None = None) -> int:
     "`epipolar-sfm ablation`: the ablation study (Table 3 and beyond) on the synthetic world or on KITTI."
     ap = argparse.ArgumentParser(prog="epipolar-sfm ablation", description=cli_ablation.__doc__)
-    ap.add_argument("--preset", default="synthetic-cpu", choices=sorted(PRESETS))
+    ap.add_argument("--preset", default="synthetic-cpu", choices=sorted(PRESETS), help="the benchmark: synthetic-cpu (the synthetic world), kitti360-cpu (real frames against lidar), kitti (KITTI raw, the paper's budget)")
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default: the preset's, 0 1 2)")
     ap.add_argument("--world-seed", type=int, default=0, help="seed of the synthetic benchmark world")
     ap.add_argument("--data", default=None, help="kitti preset: the KITTI raw root; kitti360-cpu: a frame folder with depth/ "
                                                  "and K.txt (default: the shared KITTI-360 slice)")
-    ap.add_argument("--out", default="runs/ablation")
+    ap.add_argument("--out", default="runs/ablation", help="folder for the data, the runs and the tables (resumable)")
     ap.add_argument("--only", nargs="+", default=None, help="run only these study entries (e.g. final no-epi)")
     ap.add_argument("--steps", type=int, default=None, help="override the preset's steps per run")
     ap.add_argument("--parallel", type=int, default=None, help="override the preset's runs at once")
     ap.add_argument("--results", default=None, help="also copy the tables and figure here (e.g. results/synthetic-cpu)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     a = ap.parse_args(argv)
     p = PRESETS[a.preset]
     if a.steps is not None: p = dataclasses.replace(p, steps=a.steps)

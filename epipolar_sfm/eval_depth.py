@@ -5,6 +5,7 @@
 # %% ../nbs/08_eval_depth.ipynb #ecbf9747
 from __future__ import annotations
 
+import contextlib
 import argparse
 import hashlib
 import json
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 import torch
 
-from .core import atomic_write_text
+from .core import atomic_write_text, folder_lock
 from .data import (FrameFolder, depth_folder, depth_partner, detect_layout, read_gt_depth, split_lines,
                                KittiOdometry)
 from .kitti import read_depth_png, read_frames, read_image
@@ -402,13 +403,15 @@ def cached_eval(kind: str, model, settings: dict, compute, out_dir=None, cache: 
                 r.update(cached=True, path=str(path)); return r
         except (OSError, ValueError) as e:
             warnings.warn(f"{path}: unreadable cached evaluation ({e}); recomputing")
-    t0 = time.time()
-    r = _jsonable(compute())
-    r.update(kind=kind, settings=settings, checkpoint=_model_info(model), key=path.stem.split("_")[-1] if path else None,
-             seconds=round(time.time() - t0, 3), created=time.strftime("%Y-%m-%dT%H:%M:%S"))
-    if path is not None:
-        atomic_write_text(path, json.dumps(r, indent=1) + "\n")
-        r["path"] = str(path)
+    # one writer per evaluation folder: a second process gets one line naming the folder and the holder
+    with (folder_lock(path.parent, f"epipolar-sfm eval-{kind}") if path is not None else contextlib.nullcontext()):
+        t0 = time.time()
+        r = _jsonable(compute())
+        r.update(kind=kind, settings=settings, checkpoint=_model_info(model), key=path.stem.split("_")[-1] if path else None,
+                 seconds=round(time.time() - t0, 3), created=time.strftime("%Y-%m-%dT%H:%M:%S"))
+        if path is not None:
+            atomic_write_text(path, json.dumps(r, indent=1) + "\n")
+            r["path"] = str(path)
     r["cached"] = False
     return r
 
@@ -634,12 +637,12 @@ def cli_eval_depth(argv: list[str] | None = None) -> int:
     p.add_argument("--crop", default="auto", choices=["auto", "garg", "eigen", "none"],
                    help="auto: garg on KITTI raw, none on a frame folder or odometry root (the crop is KITTI's camera's)")
     p.add_argument("--no-median-scaling", action="store_true", help="score the predicted depth unscaled (a metric net)")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--device", default="auto")
+    p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
+    p.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda, cuda:1 ...")
     p.add_argument("--out-dir", default=None, help="folder for the result JSON (default: RUN/eval)")
     p.add_argument("--force", action="store_true", help="recompute even if a cached result exists")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the result JSON")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     r = evaluate_depth(a.checkpoint, a.data, gt=a.gt, min_depth=a.min_depth, max_depth=a.max_depth, extra_caps=a.also_cap,
                        crop=None if a.crop == "none" else a.crop, median_scaling=not a.no_median_scaling,

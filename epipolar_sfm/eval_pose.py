@@ -391,12 +391,12 @@ def cli_eval_pose(argv: list[str] | None = None) -> int:
     p.add_argument("--n-frames", type=int, default=3, help="snippet length: 3 (the paper) or 5 (SfMLearner)")
     p.add_argument("--fivepoint", default="auto", help="five-point cache for the ATDE baseline: auto, none, a folder or a .npz")
     p.add_argument("--camera", default=None, help="image_2 (default when present), image_0, ...")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda, cuda:1 ...")
     p.add_argument("--out-dir", default=None, help="folder for the result JSON (default: RUN/eval)")
     p.add_argument("--no-trajectories", action="store_true", help="do not write KITTI/TUM trajectory files")
     p.add_argument("--force", action="store_true", help="recompute even if a cached result exists")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the result JSON")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     seqs = None if a.sequences == ["all"] else a.sequences
     r = evaluate_pose(a.checkpoint, a.data, sequences=seqs, n_frames=a.n_frames, fivepoint=a.fivepoint, camera=a.camera,

@@ -710,7 +710,7 @@ class _StreetShading(_StreetMovers):
                + doorm[:, None] * np.array([0.30, 0.20, 0.12], np.float32))
         return col.astype(np.float32)
 
-# %% ../nbs/05_synthetic.ipynb #86917983
+# %% ../nbs/05_synthetic.ipynb #2b7d1bd9
 SPEED_PROFILES = ("stop", "slow")
 SLOW_FACTOR = 0.3                          # "slow": this fraction of the normal speed
 STOP_AT, STOP_SHARE, RAMP_SHARE = 0.4, 0.2, 0.15   # "stop": stands from 40% of the frames for 20%, ramps of 15%

@@ -83,8 +83,7 @@ def _without_help(parser):
 
 # commands whose flags lack help in notebooks that other developers own right now: strict xfail, so the mark must go
 # as soon as the flags have their help (the test then passes unexpectedly and fails)
-PENDING = {"fivepoint": "02_fivepoint", "eval-depth": "08_eval_depth", "eval-pose": "09_eval_pose", "tables": "12_tables",
-           "ablation": "13_ablation"}
+PENDING: dict = {}          # command -> notebook, for flags still without help (strict xfail)
 
 
 def _commands():

@@ -478,12 +478,13 @@ def test_full_disk_in_prepare(tmp_path, monkeypatch, capsys):
     with mock.patch.object(np, "savez", full):
         assert main(["prepare", str(t), *P]) == 1
     err = capsys.readouterr().err
-    parts = t / "sequences/00/essential_image_2_full.npz.parts"
+    name = "essential_image_2_full.npz" if cmd == "prepare" else "essential_image_2_208x64.npz"    # prepare: E at the frames' size
+    parts = t / "sequences/00" / f"{name}.parts"
     assert err == f"epipolar-sfm prepare: {parts / 'chunk_000002.npz'}: cannot write (No space left on device)\n", err
     assert sorted(p.name for p in parts.iterdir()) == ["chunk_000000.npz", "chunk_000001.npz", "config.json"]
     assert not (t / "sequences/00/essential_image_2_full.npz").exists()
     assert main(["prepare", str(t), *P]) == 0                      # the disk has room again: it resumes
-    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_full.npz") for x in (ref, t))
+    a, b = (load_essential_cache(x / "sequences/00" / name) for x in (ref, t))
     for k in ("pairs", "ok", "E", "R", "t", "inliers", "n_matches"): np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
 
 
@@ -551,16 +552,17 @@ def test_ctrl_c_in_prepare_and_fivepoint(tmp_path, workers):
     argv = lambda root, w=workers: [cmd, str(root), "--size", "64", "208", "--workers", w, quiet]
     ref, t = odometry(tmp_path / "r", n=12), odometry(tmp_path / "t", n=12)
     assert main(argv(ref, "0")) == 0                                # uninterrupted, in this process
-    parts = t / "sequences/00/essential_image_2_full.npz.parts"
+    name = "essential_image_2_full.npz" if cmd == "prepare" else "essential_image_2_208x64.npz"    # prepare: E at the frames' size
+    parts = t / "sequences/00" / f"{name}.parts"
     rc, out, err = _interrupt(argv(t), tmp_path, lambda: len(list(parts.glob("chunk_*.npz"))) >= 1, workers == "1", slow(tmp_path))
     assert rc == 130, err
     assert err.strip().splitlines()[-1] == f"epipolar-sfm {cmd}: {INTERRUPTED}" and "Traceback" not in err, err
     kept = {p.name: p.read_bytes() for p in parts.glob("chunk_*.npz")}
-    assert kept and not (t / "sequences/00/essential_image_2_full.npz").exists()
+    assert kept and not (t / "sequences/00" / name).exists()
     assert not list(parts.glob(".*"))                               # no temporaries left behind
     r = cli(argv(t), tmp_path)
     assert r.returncode == 0, r.stderr
-    a, b = (load_essential_cache(x / "sequences/00/essential_image_2_full.npz") for x in (ref, t))
+    a, b = (load_essential_cache(x / "sequences/00" / name) for x in (ref, t))
     for k in ("pairs", "ok", "E", "R", "t", "inliers", "n_matches"): np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
     assert a.reason == b.reason
 
