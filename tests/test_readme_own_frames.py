@@ -1,0 +1,60 @@
+"""The README's "Your own frames" recipe, run as written on real footage with a stop: KITTI-360 frames of the shared
+fixture with one frame repeated (a queue at a light) and their lidar depth in depth/. Smoke flags make it short
+(2 steps, width 0.125, 64x208); the commands, their order and their other flags are the README's."""
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from epipolar_sfm.core import fixture, repo_root
+
+K360 = fixture("kitti360_slice")
+pytestmark = pytest.mark.skipif(K360 is None, reason="fixture kitti360_slice absent (shared/fixtures)")
+
+
+def recipe() -> list:
+    text = (repo_root(Path(__file__).parent) / "README.md").read_text()
+    sec = text[text.index("## Your own frames"):]
+    block = re.search(r"```sh\n(.*?)```", sec, re.S).group(1)
+    return [l.split("#")[0].strip() for l in block.splitlines() if l.strip() and not l.startswith("#")]
+
+
+def test_own_frames_recipe_on_footage_with_a_stop(tmp_path):
+    frames = tmp_path / "my_frames"; (frames / "depth").mkdir(parents=True)
+    order = list(range(3030, 3035)) + [3034] * 20 + list(range(3035, 3040))      # frames 4-24 stand still: longer than
+    # the farthest source (--max-stride 8) on both sides, so the middle of the stop cannot be bridged
+    for i, f in enumerate(order):
+        shutil.copy(K360 / "frames" / f"000000{f}.png", frames / f"{i:06d}.png")
+        shutil.copy(K360 / "depth" / f"000000{f}.png", frames / "depth" / f"{i:06d}.png")
+    fx, fy, cx, cy = (K360 / "K.txt").read_text().split()
+    lines = recipe()
+    assert [l.split()[1] for l in lines] == ["prepare", "train", "predict", "eval-depth"], lines
+    outs = []
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        if argv[0] == "prepare":
+            k = argv.index("--K"); argv[k + 1:k + 5] = [fx, fy, cx, cy]
+            argv += ["--workers", "0", "--no-progress"]
+        if "--size" in argv:
+            k = argv.index("--size"); argv[k + 1:k + 3] = ["64", "208"]
+        if argv[0] == "train":
+            k = argv.index("--steps"); argv[k + 1] = "2"
+            argv += ["--net", "width=0.125", "--workers", "0", "--no-progress", "--tensorboard", "off"]
+        if argv[0] == "eval-depth":
+            k = argv.index("--frames"); argv[k + 1] = "25-29"
+        r = subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *argv], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, (line, r.stdout[-2000:], r.stderr[-2000:])
+        outs.append(r.stdout + r.stderr)
+    prep, train, pred, ev = outs
+    # the stop is measured and its snippets are left out, and both prepare and train say how many and why
+    m = re.search(r"(\d+) of (\d+) snippets used; left out: static camera x(\d+)", prep)
+    assert m and int(m.group(3)) >= 1 and int(m.group(1)) + int(m.group(3)) == int(m.group(2)), prep
+    assert f"left out: static camera x{m.group(3)}" in train, train
+    assert (tmp_path / "depth_of_my_frames").is_dir() and list((tmp_path / "depth_of_my_frames").glob("*_depth.npy"))
+    assert "abs_rel" in ev.lower().replace(" ", "_") or "Abs Rel" in ev, ev
+    assert "25-29" in ev, ev
