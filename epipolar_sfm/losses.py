@@ -171,6 +171,7 @@ class LossConfig:
     min_disp: float = 1e-2              # depth = 1 / max(disp, min_disp)
     min_reprojection: bool = False      # monodepth2: per pixel, the smaller error over the sources (SSIM + weighted L1)
     automask: bool = False              # monodepth2: drop pixels that the unwarped source already explains better
+    automask_threshold: float | None = None  # mask only where the unwarped error is also below this (None: monodepth2)
 
     def __post_init__(self):
         choices = dict(epipolar_residual=("algebraic", "sampson"), smoothness=SMOOTHNESS_ORDERS,
@@ -185,6 +186,8 @@ class LossConfig:
         if not self.smooth_scale_decay > 0: raise ValueError(f"LossConfig.smooth_scale_decay: expected > 0, got {self.smooth_scale_decay}")
         if self.automask and not self.min_reprojection:
             raise ValueError("LossConfig.automask: needs min_reprojection=True (the mask compares per-pixel minima)")
+        if self.automask_threshold is not None and not (self.automask and self.automask_threshold > 0):
+            raise ValueError(f"LossConfig.automask_threshold: needs automask=True and a value > 0, got {self.automask_threshold!r}")
         if not (isinstance(self.n_scales, int) and self.n_scales >= 1):
             raise ValueError(f"LossConfig.n_scales: expected an int >= 1, got {self.n_scales!r}")
 
@@ -292,7 +295,9 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
             e_id = (tgt[None] - src0).abs().mean(2).reshape(S * B, 1, h, w_)
             if cfg.ssim: e_id = e_id + cfg.lambda_ssim * _dssim_map(tgt, tgt_stats, src0, S, B, C, h, w_)
             e_id = e_id.reshape(S, B, 1, h, w_).min(0).values[None].expand_as(e)
-            keep = keep & (e < e_id)
+            better = e < e_id
+            if cfg.automask_threshold is not None: better = better | (e_id >= cfg.automask_threshold)   # it changed: keep
+            keep = keep & better
             # monodepth2: every pixel pays min(warped, unwarped); where not warping explains it better the pixel
             # pays the unwarped error, a constant: no gradient, but the mean stays over all pixels, so predicting
             # no motion (every pixel masked) costs the full identity error instead of nothing
