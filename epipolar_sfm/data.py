@@ -35,10 +35,10 @@ __all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3'
            'split_lines', 'raw_training_frames', 'KittiRaw', 'SfMLearnerFolder', 'intrinsics_matrix', 'read_K_file',
            'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K', 'flip_E',
            'flip_T', 'augment_snippet', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan',
-           'store_plan', 'plan_snippets', 'store_size', 'frame_store_dir', 'write_frame_store', 'open_frame_store',
-           'snippet_offsets', 'depth_partner', 'cache_candidates', 'SnippetDataset', 'collate_snippets',
-           'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt', 'detect_layout', 'open_dataset',
-           'write_resized', 'cli_prepare']
+           'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to', 'frame_store_dir', 'write_frame_store',
+           'open_frame_store', 'snippet_offsets', 'depth_partner', 'cache_candidates', 'SnippetDataset',
+           'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt', 'detect_layout',
+           'open_dataset', 'write_resized', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -523,6 +523,19 @@ def store_size(size, scale_max: float = 1.15) -> tuple:
     f = max(2.0, float(scale_max))
     return (int(math.ceil(H * f)), int(math.ceil(W * f)))
 
+def resize_frame_to(f, dst, hw, compression: int = 3) -> str | None:
+    """Write frame `f` resized (INTER_AREA) to `hw` = (H, W) as a PNG at `dst`, atomically. A frame that cannot be
+    read is written as an empty file (so that frame numbers stay aligned) and its error returned; None when written."""
+    try: img = read_frame(f)
+    except (OSError, ValueError) as e:
+        with writing(dst): atomic_write_bytes(dst, b"")
+        return str(e)
+    small = cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(small[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok: raise ValueError(f"{f}: OpenCV could not encode the resized frame as PNG")
+    with writing(dst): atomic_write_bytes(dst, png.tobytes())
+    return None
+
 def frame_store_dir(seq: Sequence, size, scale_max: float = 1.15) -> Path:
     "The folder of `seq`'s frames resized for training at `size` (hidden, so no reader takes it for a sequence)."
     h, w = store_size(size, scale_max)
@@ -545,17 +558,9 @@ def write_frame_store(seq: Sequence, size=(128, 416), scale_max: float = 1.15, p
     make_dir(d, "folder of resized frames")
     bad = []
     for f, name in zip(tqdm(seq.frames, desc=f"resize {seq.name}", disable=not progress, unit="frame"), names):
-        dst = d / name
-        if dst.exists(): continue
-        try: img = read_frame(f)
-        except (OSError, ValueError) as e:
-            bad.append(f"{f} ({e})")
-            with writing(dst): atomic_write_bytes(dst, b"")
-            continue
-        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-        ok, png = cv2.imencode(".png", np.ascontiguousarray(small[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
-        if not ok: raise ValueError(f"{f}: OpenCV could not encode the resized frame as PNG")
-        with writing(dst): atomic_write_bytes(dst, png.tobytes())
+        if (d / name).exists(): continue
+        err = resize_frame_to(f, d / name, (h, w), compression=1)       # fast to decode: training reads them all the time
+        if err: bad.append(f"{f} ({err})")
     if bad: warnings.warn(f"{len(bad)} frame(s) of {seq.name} could not be read, e.g. {bad[0]}; their snippets will be skipped")
     with writing(index): atomic_write_text(index, json.dumps(doc) + "\n")
     return d
@@ -851,15 +856,8 @@ def write_resized(seq: Sequence, out_dir, size=(128, 416), progress: bool = True
     for i, f in enumerate(tqdm(seq.frames, desc=f"resize {seq.name}", disable=not progress)):
         dst = d / "image_2" / f"{i:06d}.png"
         if dst.exists() and dst.stat().st_size > 0: continue
-        try: img = read_frame(f)
-        except (OSError, ValueError) as e:
-            warnings.warn(f"{f}: cannot be read ({e}); written as an empty {dst.name}, its snippets will be skipped")
-            with writing(dst): atomic_write_bytes(dst, b"")
-            continue
-        small = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
-        ok, png = cv2.imencode(".png", np.ascontiguousarray(small[..., ::-1]))
-        if not ok: raise ValueError(f"{f}: OpenCV could not encode the resized frame as PNG")
-        with writing(dst): atomic_write_bytes(dst, png.tobytes())
+        err = resize_frame_to(f, dst, (H, W))
+        if err: warnings.warn(f"{f}: cannot be read ({err}); written as an empty {dst.name}, its snippets will be skipped")
     return KittiOdometry(out_dir, sequences=[d.name]).sequences[0]
 
 FAIL_REMEDY = {
