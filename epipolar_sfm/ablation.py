@@ -400,7 +400,9 @@ def real_markdown(summary, pose: dict | None, command: str, budget: str) -> str:
         g = lambda c, d=3: _pm(r.get(c), r.get(c + "_std"), d)
         m, s = r.get("depth_abs_rel"), r.get("depth_abs_rel_std")
         s = 0.0 if s is None or (isinstance(s, float) and math.isnan(s)) else s
-        verdict = "yes" if m + 2 * s < const else ("no: not better than a constant" if m >= const else "unclear (within 2 std of the constant)")
+        # learns: clearly better than the constant (by 10%, and by 2 std where there are seeds to have one)
+        verdict = ("yes" if m + 2 * s < 0.9 * const else
+                   "no: within 5% of a constant" if m > 0.95 * const else "barely (within 10% of a constant, or 2 std)")
         lines.append(f"| {r['name']} | {r['seeds']} | {g('depth_abs_rel')} | {g('depth_sq_rel')} | {g('depth_rmse', 2)} | "
                      f"{g('depth_rmse_log')} | {g('depth_a1')} | {g('train_minutes', 1)} | {verdict} |")
     lines.append(f"| constant depth | | {_pm(const, None)} | | | | | | |")
