@@ -478,7 +478,7 @@ def test_full_disk_in_prepare(tmp_path, monkeypatch, capsys):
     with mock.patch.object(np, "savez", full):
         assert main(["prepare", str(t), *P]) == 1
     err = capsys.readouterr().err
-    name = "essential_image_2_full.npz" if cmd == "prepare" else "essential_image_2_208x64.npz"    # prepare: E at the frames' size
+    name = "essential_image_2_full.npz"                            # prepare: E at the frames' size (64x208)
     parts = t / "sequences/00" / f"{name}.parts"
     assert err == f"epipolar-sfm prepare: {parts / 'chunk_000002.npz'}: cannot write (No space left on device)\n", err
     assert sorted(p.name for p in parts.iterdir()) == ["chunk_000000.npz", "chunk_000001.npz", "config.json"]
