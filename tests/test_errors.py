@@ -531,7 +531,10 @@ def _interrupt(argv, cwd, done: Callable, whole_group: bool, slow_dir: Path, tim
     (slow_dir / "sitecustomize.py").write_text(SLOW)
     env = _env(PYTHONPATH=os.pathsep.join([str(slow_dir), *filter(None, [os.environ.get("PYTHONPATH")])]))
     p = subprocess.Popen([sys.executable, "-m", "epipolar_sfm.cli", *map(str, argv)], cwd=cwd, env=env, text=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                         # a runner that starts the suite in the background (`cmd &` in a script) hands its children
+                         # SIGINT ignored, and Python then never raises KeyboardInterrupt: give the child Ctrl-C back
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     try:
         while time.time() - t0 < timeout and p.poll() is None and not done(): time.sleep(0.01)
