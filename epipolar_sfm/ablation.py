@@ -522,8 +522,7 @@ def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", se
 
 def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
                  only=None, results=None, command: str = "", progress: bool = True) -> dict:
-    """The whole study: benchmark data, every run (resumable), evaluation, `results.csv`, `summary.csv`,
-    `ablation_table.md` and `depth_maps.png` under `out` (and copied to `results` when given)."""
+    "`run_ablation` inside its folder lock."
     if isinstance(preset, str) and preset not in PRESETS: raise ValueError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
     p = PRESETS[preset] if isinstance(preset, str) else preset
     seeds = tuple(p.seeds if seeds is None else seeds)

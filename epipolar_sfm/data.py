@@ -409,7 +409,7 @@ def frame_motion(frames, width: int = 512, progress: bool = False, desc: str = "
     too little could be tracked; exactly 0 for a repeated frame."""
     from tqdm.auto import tqdm
     out = np.full(max(len(frames) - 1, 0), np.nan)
-    prev, s_prev = None, 1.0
+    prev = None
     for i, f in enumerate(tqdm(frames, desc=desc, disable=not progress, unit="frame")):
         try:
             g = cv2.cvtColor(read_frame(f), cv2.COLOR_RGB2GRAY)
@@ -418,7 +418,7 @@ def frame_motion(frames, width: int = 512, progress: bool = False, desc: str = "
         s = min(1.0, width / g.shape[1])
         if s < 1: g = cv2.resize(g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA)
         if prev is not None and prev.shape == g.shape: out[i - 1] = _median_flow(prev, g) / s
-        prev, s_prev = g, s
+        prev = g
     return out
 
 def motion_path(seq: Sequence) -> Path:
