@@ -9,6 +9,9 @@ evaluated the same way on the held-out world, beside a constant-depth prediction
     python bench/peer_baseline.py ... --only peer        # one model (results are kept per run: rerun to fill the rest)
     python bench/peer_baseline.py ... --only ours --tag smooth0.1 --loss '{"lambda_smooth": 0.1}'   # one change
     python bench/peer_baseline.py ... --check-pose       # the pose convention: peer's inverse_warp vs our T_{t->s}
+    python bench/peer_baseline.py ... --only ours --variant final --net '{"width": 0.25}' --tag final_w0.25
+                                                         # any variant (2- and 3-view depth nets see the previous
+                                                         # frames, as eval-depth does) at any width
 
 The peer's step, as its train.py runs it with its defaults (`-p 1 -m 0 -s 0.1`, Adam 2e-4, betas 0.9/0.999, no weight
 decay, zeros padding, euler): images normalised to [-1, 1] ((x - 0.5) / 0.5, its `Normalize(0.5, 0.5)`; the
@@ -93,8 +96,9 @@ def val_dataset(root, size):
 
 
 @torch.no_grad()
-def evaluate(depth_fn, val_ds, batch_size=8) -> dict:
-    """Depth metrics of `depth_fn(tgt (B,3,H,W) in [0,1]) -> depth (B,1,H,W)` on `val_ds` (None: constant depth)."""
+def evaluate(depth_fn, val_ds, batch_size=8, batch_input: bool = False) -> dict:
+    """Depth metrics of `depth_fn(tgt (B,3,H,W) in [0,1]) -> depth (B,1,H,W)` on `val_ds` (None: constant depth);
+    with `batch_input`, `depth_fn` gets the whole batch (for depth nets that also see the source frames)."""
     from epipolar_sfm.data import collate_snippets
     try:
         from epipolar_sfm.eval_depth import compute_depth_errors
@@ -106,7 +110,7 @@ def evaluate(depth_fn, val_ds, batch_size=8) -> dict:
                         a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3))
     rows, cvs, disps = [], [], []
     for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
-        D = torch.ones_like(b["gt_depth"]) if depth_fn is None else depth_fn(b["tgt"]).float()
+        D = torch.ones_like(b["gt_depth"]) if depth_fn is None else depth_fn(b if batch_input else b["tgt"]).float()
         for g, p in zip(b["gt_depth"], D):
             m = g > 1e-3
             if m.sum() < 10: continue
@@ -207,7 +211,7 @@ def train_peer(a, run: Path) -> dict:
 def train_ours(a, run: Path) -> dict:
     from epipolar_sfm.losses import disp_to_depth
     from epipolar_sfm.train import TrainConfig, read_log, train
-    net = dict(width=1.0, **json.loads(a.net)); loss = json.loads(a.loss)
+    net = {"width": 1.0, **json.loads(a.net)}; loss = json.loads(a.loss)      # --net may set the width
     cfg = TrainConfig(data=a.data, val_data=a.val, val_max=64, variant=a.variant, size=tuple(a.size), batch_size=a.batch,
                       steps=a.steps, lr=a.lr, warmup_steps=a.warmup, seed=a.seed, workers=0, net=net, loss=loss,
                       precision=a.precision, val_every=a.val_every, ckpt_every=10 ** 6, log_every=a.log_every,
@@ -216,8 +220,9 @@ def train_ours(a, run: Path) -> dict:
     _, nets = train(cfg, return_nets=True)
     wall = time.time() - t0
     dn = nets.depth_net.eval()
-    if dn.n_views != 1: raise ValueError(f"--variant {a.variant}: this benchmark evaluates 1-view depth nets only")
-    res = evaluate(lambda t: disp_to_depth(dn(t)[0].float()), val_dataset(a.val, tuple(a.size)))
+    # a k-view depth net sees the target, then the previous frame(s) (the snippet's sources in order), as eval-depth does
+    views = lambda b: torch.cat([b["tgt"], *[b["srcs"][:, i] for i in range(dn.n_views - 1)]], 1)
+    res = evaluate(lambda b: disp_to_depth(dn(views(b))[0].float()), val_dataset(a.val, tuple(a.size)), batch_input=True)
     lg = read_log(run / "train")
     curve = [dict(step=int(r.step), abs_rel=float(r.val_abs_rel)) for r in lg[lg.kind == "val"].itertuples()]
     tr = lg[lg.kind == "train"]
@@ -225,7 +230,7 @@ def train_ours(a, run: Path) -> dict:
                  for r in tr.itertuples()]
     for r in train_log[:: max(1, len(train_log) // 8)]:
         print(f"ours step {r['step']}: loss {r['loss']:.4g} photo {r['photo']:.4g} smooth {r['smooth']:.4g}")
-    return dict(name="epipolar_sfm sfmlearner variant" + (f" [{a.tag}]" if a.tag else ""), kind="ours", steps=a.steps,
+    return dict(name=f"epipolar_sfm {a.variant} variant" + (f" [{a.tag}]" if a.tag else ""), kind="ours", steps=a.steps,
                 wall_s=wall, variant=a.variant, net_overrides=net, loss_overrides=loss, warmup_steps=a.warmup, lr=a.lr,
                 precision=a.precision, metrics=res, curve=curve, train_log=train_log)
 

@@ -3,7 +3,7 @@ several configurations, alternating with the peer's step (SfmLearner-Pytorch, `s
 time_step.py`) in the same run, so that the ratio is measured under the same load.
 
 Usage: python bench/step.py [--variant final] [--batch 4] [--size 128 416] [--iters 5] [--warmup 2] [--rounds 2]
-                            [--dtypes fp32,bf16] [--formats nchw,channels_last] [--compile] [--device cpu|cuda]
+                            [--width 1] [--dtypes fp32,bf16] [--formats nchw,channels_last] [--compile] [--device cpu|cuda]
                             [--no-peer] [--breakdown]
 
 Prints one JSON line per configuration and round:
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import statistics
@@ -129,6 +130,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", default="final")
     ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--width", type=float, default=None, help="channel multiplier of both nets (the CPU presets: 0.25)")
     ap.add_argument("--size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=2)
@@ -145,11 +147,12 @@ def main(argv=None):
     dev = torch.device(a.device)
     B, (H, W) = a.batch, a.size
     v = variant(a.variant)
+    if a.width is not None: v = dataclasses.replace(v, net=dataclasses.replace(v.net, width=a.width))
     dtypes = (a.dtypes or ("bf16" if dev.type == "cuda" else "fp32,bf16")).split(",")
     configs = [(d, f, c) for c in ([False, True] if a.compile else [False]) for f in a.formats.split(",") for d in dtypes]
     peer = not a.no_peer and dev.type == "cpu"
     print(f"# torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}, batch {B}, {H}x{W}, "
-          f"variant {a.variant}, median of {a.iters} after {a.warmup}", flush=True)
+          f"variant {a.variant}, width {v.net.width}, median of {a.iters} after {a.warmup}", flush=True)
     batch = make_batch(B, H, W)
     steps = {cfg: Step(v, batch, dev, *cfg) for cfg in configs}
     fl = gflop(steps[configs[0]].step) if not configs[0][2] else gflop(Step(v, batch, dev, "fp32", "nchw", False).step)

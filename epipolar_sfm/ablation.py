@@ -30,13 +30,15 @@ from .eval_depth import evaluate_depth, source_indices
 from .eval_pose import evaluate_pose
 from .kitti import read_depth_png, read_frame
 from .synthetic import make_synthetic_dataset
-from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint
+from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint, read_log
 
 # %% auto #0
-__all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'Preset', 'Job', 'study_jobs', 'make_benchmark', 'job_config',
-           'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown', 'depth_figure', 'real_source',
-           'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real',
-           'run_ablation', 'cli_ablation']
+__all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'CLAIMS', 'Preset', 'Job', 'study_jobs', 'make_benchmark',
+           'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown',
+           'betainc_reg', 't_cdf', 't_quantile', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
+           'flattened_table', 'learning_curves', 'depth_figure', 'real_source', 'make_real_benchmark',
+           'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real', 'run_ablation',
+           'cli_ablation']
 
 # %% ../nbs/13_ablation.ipynb #f7e299fb
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class Preset:
     train_frames: int = 120
     test_sequences: int = 1            # synthetic: the held-out world (seed = world seed + 1000)
     test_frames: int = 40
+    val_frames: int = 20               # synthetic: the validation world (seed = world seed + 2000), never the test world
     steps: int | None = 600            # per run (None: `epochs`)
     epochs: int = 26
     batch_size: int = 4
@@ -70,6 +73,11 @@ class Preset:
 PRESETS = {
     # this 2-core CPU: all of the study within about 75 minutes (see the measurements below)
     "synthetic-cpu": Preset(lr=1e-3),
+    # the paper's claims, paired: the six entries the claims compare, 5 seeds each (the same seed = the same data
+    # order, augmentation and initial weights of the shared layers); 300 steps fit 30 runs in about 75 minutes of
+    # the 2 GHz 2-core machine of session 4
+    "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
+                                   study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; final with 3 seeds,
     # the other rows with one (1000 steps: 22 minutes a run, two at a time, on the 2 GHz 2-core machine of session 3);
@@ -114,13 +122,15 @@ class Job:
     def folder(self) -> str:
         return re.sub(r"[^A-Za-z0-9+._-]+", "_", self.name) + f"-s{self.seed}"
 
-def study_jobs(seeds=(0, 1, 2), names=None) -> list:
-    "The runs of the study: the paper's variants, `final+` and the weight study; `names` selects some."
+def study_jobs(seeds=(0, 1, 2), names=None, every_seed: bool = False) -> list:
+    """The runs of the study: the paper's variants, `final+` and the weight study; `names` selects some. Entries marked
+    "first" get the first seed only, unless `every_seed` (a preset with its own `study`: every entry, every seed)."""
     jobs = []
     for name, var, loss, which in STUDY:
         if names is not None and name not in names: continue
-        for s in (seeds if which == "all" else seeds[:1]):
+        for s in (seeds if which == "all" or every_seed else seeds[:1]):
             jobs.append(Job(name, var, tuple(sorted(loss.items())), int(s)))
+    jobs.sort(key=lambda j: list(seeds).index(j.seed))     # seed-major: a study cut short still has whole pairs
     if names is not None:
         unknown = set(names) - {n for n, *_ in STUDY}
         if unknown: raise ValueError(f"--only: unknown study entries {sorted(unknown)}; known: {[n for n, *_ in STUDY]}")
@@ -143,6 +153,14 @@ def make_benchmark(out, preset: Preset, world_seed: int = 0, workers: int | None
         roots.append(root)
     return tuple(roots)
 
+def make_validation_world(out, preset: Preset, world_seed: int = 0, workers: int | None = 1, progress: bool = True) -> Path:
+    """A third synthetic world (seed `world_seed` + 2000, one sequence of `preset.val_frames` frames) for validation
+    during training: the curves in log.csv and the choice of best.pt never see the held-out world that tables report."""
+    root = Path(out) / f"world-{world_seed}-val"
+    make_synthetic_dataset(root, n_sequences=1, n_frames=preset.val_frames, size=tuple(preset.size), seed=world_seed + 2000,
+                           progress=progress)
+    return root
+
 def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> TrainConfig:
     "The `TrainConfig` of one run of the study."
     return TrainConfig(data=str(train_root), val_data=None if val_root is None else str(val_root), val_max=preset.val_max,
@@ -150,6 +168,10 @@ def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> Trai
                        size=tuple(preset.size), batch_size=preset.batch_size, steps=preset.steps, epochs=preset.epochs,
                        lr=preset.lr, seed=job.seed, workers=preset.workers, precision=preset.precision,
                        ckpt_every=max(50, (preset.steps or 10 ** 9) // 4), log_every=25, progress=False,
+                       # validation every tenth of the run; without validation data the same setting keeps
+                       # checkpoints to ckpt_every instead of every epoch's end (8 steps on 35 frames: 25 MB each)
+                       val_every=(max(25, preset.steps // 10) if val_root is not None else max(50, preset.steps // 4))
+                       if preset.steps else None,
                        tensorboard="off", out=str(Path(runs_dir) / job.folder))
 
 def _done(run: Path, cfg: TrainConfig) -> bool:
@@ -270,6 +292,164 @@ def ablation_markdown(summary, preset_name: str, command: str, budget: str) -> s
         lines.append(f"| five-point (SIFT + Nistér) | | | | | | | | | {_pm(c['fivepoint_atde'], None, 4)} | |")
     return "\n".join(lines) + "\n"
 
+
+# %% ../nbs/13_ablation.ipynb #c1a1a002
+def _betacf(a: float, b: float, x: float) -> float:
+    "Continued fraction of the incomplete beta function (modified Lentz)."
+    tiny, qab, qap, qam = 1e-300, a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny); h = d
+    for m in range(1, 300):
+        m2 = 2 * m
+        for aa in (m * (b - m) * x / ((qam + m2) * (a + m2)), -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
+            d = 1.0 + aa * d; d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + aa / c; c = c if abs(c) > tiny else tiny
+            h *= d * c
+        if abs(d * c - 1.0) < 1e-15: break
+    return h
+
+def betainc_reg(a: float, b: float, x: float) -> float:
+    "The regularized incomplete beta function I_x(a, b), 0 <= x <= 1."
+    if x <= 0: return 0.0
+    if x >= 1: return 1.0
+    lbt = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    if x < (a + 1) / (a + b + 2): return math.exp(lbt) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(lbt) * _betacf(b, a, 1 - x) / b
+
+def t_cdf(t: float, df: float) -> float:
+    "Student-t CDF with `df` degrees of freedom."
+    p = 0.5 * betainc_reg(df / 2, 0.5, df / (df + t * t))
+    return 1 - p if t > 0 else p
+
+def t_quantile(q: float, df: float) -> float:
+    "The `q` quantile of Student's t with `df` degrees of freedom (bisection on `t_cdf`)."
+    if not 0 < q < 1: raise ValueError(f"q: expected 0 < q < 1, got {q}")
+    if not df > 0: raise ValueError(f"df: expected > 0, got {df}")
+    lo, hi = -1e4, 1e4
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if t_cdf(mid, df) < q: lo = mid
+        else: hi = mid
+    return (lo + hi) / 2
+
+# (claim, A, B, what differs): "A beats B" holds when A's measure is lower (better) at every seed's pair, on average
+CLAIMS = [
+    ("two views into the depth net beat one", "first-order", "single-view", "the depth net's input (both first-order)"),
+    ("the epipolar weight helps", "first-order", "no-epi", "the epipolar weight (both first-order, two views)"),
+    ("second-order smoothness beats first-order", "final", "first-order", "the smoothness order"),
+    ("ours beats SfMLearner", "final", "sfmlearner smooth 0.005", "the whole method"),
+    ("three views into the depth net beat two", "three-view", "final", "the depth net's input"),
+]
+
+def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: float = 0.95) -> "pd.DataFrame":
+    """Per claim of `claims` (default `CLAIMS`): the seeds both entries have, the paired differences A - B of `measure`
+    (lower is better), their mean, std (ddof 1), the `level` t-interval and the verdict (holds / reversed /
+    undecided), and the paper's difference where Table 3 has both rows. `rows`: results.csv rows (name, seed, measure)."""
+    import pandas as pd
+    df = pd.DataFrame(rows)
+    out = []
+    for claim, a, b, what in (CLAIMS if claims is None else claims):
+        A = df[df.name == a].set_index("seed")[measure] if measure in df else pd.Series(dtype=float)
+        B = df[df.name == b].set_index("seed")[measure] if measure in df else pd.Series(dtype=float)
+        seeds = sorted(set(A.dropna().index) & set(B.dropna().index))
+        d = np.array([float(A[s]) - float(B[s]) for s in seeds])
+        r = dict(claim=claim, A=a, B=b, differs=what, measure=measure, pairs=len(seeds), seeds=" ".join(map(str, seeds)),
+                 diffs=" ".join(f"{x:+.4f}" for x in d), mean=float(d.mean()) if len(d) else float("nan"),
+                 std=float(d.std(ddof=1)) if len(d) > 1 else float("nan"), lo=float("nan"), hi=float("nan"))
+        if len(d) > 1:
+            half = t_quantile(0.5 + level / 2, len(d) - 1) * r["std"] / math.sqrt(len(d))
+            r["lo"], r["hi"] = r["mean"] - half, r["mean"] + half
+        r["verdict"] = ("holds" if r["hi"] < 0 else "reversed" if r["lo"] > 0 else "undecided") if len(d) > 1 else "undecided"
+        pa, pb = PAPER_TABLE3.get(a), PAPER_TABLE3.get("sfmlearner" if b.startswith("sfmlearner") else b)
+        r["paper_diff"] = pa[0] - pb[0] if (pa and pb and measure == "depth_abs_rel") else float("nan")
+        out.append(r)
+    return pd.DataFrame(out)
+
+def claims_markdown(claims, note: str = "") -> str:
+    "The verdict table of `paired_claims` as Markdown."
+    lines = ([note, ""] if note else []) + [
+        "| claim | A − B | pairs (seeds) | mean A − B | std | 95% t-interval | verdict | paper's A − B (KITTI) |",
+        "|---|---|---|---|---|---|---|---|"]
+    f = lambda x, d=4: "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:+.{d}f}"
+    for _, r in claims.iterrows():
+        ci = f"[{f(r['lo'])}, {f(r['hi'])}]" if not math.isnan(r["lo"]) else "n/a"
+        lines.append(f"| {r['claim']} | {r['A']} − {r['B']} | {r['pairs']} ({r['seeds']}) | {f(r['mean'])} | "
+                     f"{'' if math.isnan(r['std']) else format(r['std'], '.4f')} | {ci} | **{r['verdict']}** | {f(r['paper_diff'], 3)} |")
+    return "\n".join(lines) + "\n"
+
+# %% ../nbs/13_ablation.ipynb #c1a1a005
+def curves_frame(runs: dict) -> "pd.DataFrame":
+    """The validation rows of each run's log.csv: {study entry name: [run folders]} -> one row per (run, validation):
+    name, seed, step, minutes, val_abs_rel, val_abs_rel_moving (NaN without moving masks), val_abs_rel_const."""
+    import pandas as pd
+    out = []
+    for name, folders in runs.items():
+        for run in folders:
+            run = Path(run)
+            if not (run / "log.csv").is_file(): continue
+            lg = read_log(run)
+            if "val_abs_rel" not in lg: continue
+            va = lg[(lg["kind"] == "val") & lg["val_abs_rel"].notna()]
+            seed = json.loads((run / "config.json").read_text()).get("seed") if (run / "config.json").is_file() else None
+            for _, r in va.iterrows():
+                out.append(dict(name=name, run=run.name, seed=seed, step=int(r["step"]), minutes=float(r["elapsed_s"]) / 60,
+                                val_abs_rel=float(r["val_abs_rel"]), val_abs_rel_moving=float(r.get("val_abs_rel_moving", float("nan"))),
+                                val_abs_rel_const=float(r.get("val_abs_rel_const", float("nan")))))
+    return pd.DataFrame(out, columns=["name", "run", "seed", "step", "minutes", "val_abs_rel", "val_abs_rel_moving", "val_abs_rel_const"])
+
+def flattened(steps, values, last: float = 0.2, tol: float = 0.02) -> dict:
+    """Whether a curve has flattened: the relative change of `values` over the last `last` of the steps, the value at
+    (1 - last) * final step interpolated, against `tol`. Returns {change, flattened} (NaN / False with < 2 points)."""
+    s, v = np.asarray(steps, float), np.asarray(values, float)
+    ok = np.isfinite(v); s, v = s[ok], v[ok]
+    if len(s) < 2: return dict(change=float("nan"), flattened=False)
+    o = np.argsort(s); s, v = s[o], v[o]
+    ref = float(np.interp((1 - last) * s[-1], s, v))
+    ch = abs(v[-1] - ref) / abs(ref) if ref else float("inf")
+    return dict(change=float(ch), flattened=bool(ch < tol))
+
+def flattened_table(curves) -> "pd.DataFrame":
+    "Per run of a `curves_frame`: last step, last validation Abs Rel, its change over the last fifth, flattened or not."
+    import pandas as pd
+    rows = []
+    for (name, run), g in curves.groupby(["name", "run"], sort=False):
+        f = flattened(g["step"], g["val_abs_rel"])
+        rows.append(dict(name=name, run=run, seed=g["seed"].iloc[0], last_step=int(g["step"].max()),
+                         last_val_abs_rel=float(g.sort_values("step")["val_abs_rel"].iloc[-1]),
+                         change_last_fifth=f["change"], flattened=f["flattened"]))
+    return pd.DataFrame(rows)
+
+def learning_curves(curves, path, dpi: int = 110) -> Path:
+    """One figure from a `curves_frame`: validation Abs Rel (top) and moving-pixel Abs Rel (bottom) against the step
+    (left) and the wall time (right); a thin line per seed, the mean over seeds bold, one colour per study entry."""
+    import matplotlib; matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    if len(curves) == 0: raise ValueError("curves: no validation rows (the runs need validation data: --val-data)")
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), squeeze=False)
+    names = list(dict.fromkeys(curves["name"]))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, n in enumerate(names):
+        g, c = curves[curves["name"] == n], colors[i % len(colors)]
+        for row, col in enumerate(("val_abs_rel", "val_abs_rel_moving")):
+            for j, x in enumerate(("step", "minutes")):
+                ax = axes[row][j]
+                for _, r in g.groupby("run"):
+                    ax.plot(r[x], r[col], "-", color=c, lw=0.6, alpha=0.35)
+                m = g.groupby("step").agg({col: "mean", "minutes": "mean"}).reset_index()
+                ax.plot(m[x], m[col], ".-", color=c, lw=1.6, ms=3, label=f"{n} ({g['run'].nunique()} seeds)" if row == j == 0 else None)
+    const = curves["val_abs_rel_const"].dropna()
+    for j in range(2):
+        if len(const): axes[0][j].axhline(float(const.mean()), color="gray", ls=":", lw=1, label="constant depth" if j == 0 else None)
+        axes[0][j].set_ylabel("validation Abs Rel", fontsize=8); axes[1][j].set_ylabel("Abs Rel, moving-car pixels", fontsize=8)
+        axes[1][j].set_xlabel(("step", "minutes of training (wall time)")[j], fontsize=8)
+        for r in range(2): axes[r][j].tick_params(labelsize=7); axes[r][j].grid(alpha=0.2)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("Learning curves on the validation world (thin: one seed; bold: mean over seeds)", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp: fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    return path
 
 # %% ../nbs/13_ablation.ipynb #5828cbb8
 def depth_figure(runs: dict, test_root, path, frames=(5, 20, 35), cmap: str = "magma") -> Path:
@@ -529,16 +709,18 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
     if p.frames is not None: return run_real(out, p, seeds, data, only, results, command, progress)
     out = Path(out)
     t0 = time.time()
+    val_root = None
     if p.synthetic:
         train_root, test_root = make_benchmark(out / "data", p, world_seed, progress=progress)
+        val_root = make_validation_world(out / "data", p, world_seed, progress=progress)   # never the test world
     else:
         if data is None: raise ValueError("--data: the kitti preset needs the KITTI raw root (prepared with `epipolar-sfm prepare`)")
         if not Path(data).is_dir(): raise FileNotFoundError(f"{data}: KITTI raw root not found (--data)")
         from epipolar_sfm.data import detect_layout
         if detect_layout(data) != "raw": raise ValueError(f"{data}: expected a KITTI raw root (DATE/calib_cam_to_cam.txt) for --preset kitti")
         train_root, test_root = Path(data), None
-    jobs = study_jobs(seeds, only)
-    cfgs = [job_config(j, p, train_root, test_root, out / "runs") for j in jobs]
+    jobs = study_jobs(seeds, only if only is not None else p.study, every_seed=p.study is not None)
+    cfgs = [job_config(j, p, train_root, val_root, out / "runs") for j in jobs]
     if not p.synthetic:
         cfgs = [dataclasses.replace(c, val_split="eigen_zhou_val") for c in cfgs]
     status = run_jobs(cfgs, p.parallel, p.threads, progress)
@@ -564,11 +746,23 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
             if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+") and j.name not in firsts and not status.get(str(c.out)):
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
+        # the paper's claims, paired by seed, and the learning curves on the validation world
+        claims = paired_claims(rows)
+        with atomic_path(out / "claims.csv", suffix=".csv") as tmp: claims.to_csv(tmp, index=False)
+        cf = curves_frame({j.name: [c.out for jj, c in zip(jobs, cfgs) if jj.name == j.name] for j in jobs})
+        flat = flattened_table(cf) if len(cf) else None
+        with atomic_path(out / "curves.csv", suffix=".csv") as tmp: cf.to_csv(tmp, index=False)
+        if len(cf): learning_curves(cf, out / "learning_curves.png")
+        n_flat = "" if flat is None else f" {int(flat.flattened.sum())} of {len(flat)} runs had flattened (validation Abs Rel within 2% over their last fifth)."
+        atomic_write_text(out / "claims.md", claims_markdown(claims, f"Paired by seed: {budget}; A − B of the held-out Abs Rel "
+                                                          f"(negative: A better).{n_flat}"))
+        md = md + "\n" + (out / "claims.md").read_text()
         atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), world_seed=world_seed,
                                                              command=command, seconds=res["seconds"]), indent=1) + "\n")
         if results is not None:
             results = Path(results); results.mkdir(parents=True, exist_ok=True)
-            for f in ("results.csv", "summary.csv", "ablation_table.md", "depth_maps.png", "meta.json"):
+            for f in ("results.csv", "summary.csv", "ablation_table.md", "depth_maps.png", "meta.json", "claims.csv",
+                      "claims.md", "curves.csv", "learning_curves.png"):
                 if (out / f).exists(): shutil.copyfile(out / f, results / f)
         res.update(summary=summary, table=md)
     return res

@@ -218,10 +218,11 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
     "Seconds per training step of `variant` at the preset's size, batch and width, on one thread (median of n)."
     from epipolar_sfm.nets import variant as get_variant
     from epipolar_sfm.losses import total_loss
-    from epipolar_sfm.train import Nets
+    from epipolar_sfm.train import Nets, TrainConfig, resolve_precision, _autocast
     import dataclasses as dc
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, preset.threads or 1))
+    prec = resolve_precision(TrainConfig(precision=preset.precision), torch.device("cpu"))   # what training will use
     try:
         v = get_variant(variant)
         nets = Nets(*dc.replace(v.net, width=preset.width).build())
@@ -234,7 +235,7 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
         ts = []
         for i in range(n + 1):
             t0 = time.perf_counter()
-            with torch.autocast("cpu", torch.bfloat16):
+            with _autocast(torch.device("cpu"), prec):
                 d, p = nets(tgt, srcs)
             loss, _ = total_loss(tgt, srcs, d, p.float(), K, E, torch.ones(B, 2, dtype=torch.bool), v.loss)
             opt.zero_grad(); loss.backward(); opt.step()
@@ -253,7 +254,8 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`. Returns the numbers."""
     import dataclasses as dc
     from pathlib import Path
-    from epipolar_sfm.ablation import Preset, make_benchmark, job_config, Job, run_jobs, depth_figure
+    from epipolar_sfm.ablation import Preset, make_benchmark, make_validation_world, job_config, Job, run_jobs, depth_figure
+    from epipolar_sfm.train import TrainConfig, resolve_precision
     from epipolar_sfm.core import atomic_path, atomic_write_text
     from epipolar_sfm.data import KittiOdometry
     from epipolar_sfm.eval_depth import evaluate_depth, markdown_table
@@ -288,10 +290,13 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
         say(f"   (one 'final' step takes {per_step:.2f} s on one core: {steps} steps fit the {minutes:g}-minute budget)")
     p = dc.replace(p, steps=steps)
     # the baseline with the smoothness weight that lets SfMLearner learn at this size (see `ablation`)
-    cfgs = [job_config(Job("final", "final", (), seed), p, train_root, test_root, out / "runs"),
-            job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005),), seed), p, train_root, test_root, out / "runs")]
+    # validation (log.csv, best.pt) on a world of its own, never the held-out world the table reports
+    val_root = make_validation_world(out / "data", p, seed, workers=workers, progress=verbose)
+    cfgs = [job_config(Job("final", "final", (), seed), p, train_root, val_root, out / "runs"),
+            job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005),), seed), p, train_root, val_root, out / "runs")]
     say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
-        f"(batch {p.batch_size}, width {p.width}, bf16 on CPU); logs in {out / 'runs'}")
+        f"(batch {p.batch_size}, width {p.width}, "
+        f"{resolve_precision(TrainConfig(precision=p.precision), torch.device('cpu'))} on CPU); logs in {out / 'runs'}")
     status = run_jobs(cfgs, p.parallel, p.threads, progress=verbose)
     failed = [k for k, v in status.items() if v]
     if failed: raise RuntimeError(f"training failed for {failed}; see train.out in those folders")

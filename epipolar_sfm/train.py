@@ -45,11 +45,11 @@ from .nets import NetConfig, Variant, depth_passes, variant
 # %% auto #0
 __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE_EXTS', 'TrainConfig', 'lr_at',
            'resolve_precision', 'Nets', 'save_checkpoint', 'read_checkpoint', 'TrainState', 'checkpoint_candidates',
-           'find_resume', 'restore', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'make_loader', 'build_nets',
-           'train_step', 'Checkpoints', 'validate', 'RunLog', 'read_log', 'Reporter', 'validation_stage',
-           'TrainingDiverged', 'train', 'TrainedModel', 'checkpoint_path', 'load_checkpoint', 'predict_depth_tensor',
-           'predict_depth', 'predict_pose', 'field_comments', 'train_arg_parser', 'config_from_args', 'cli_train',
-           'read_inputs', 'colorize', 'predict_sequence', 'cli_predict']
+           'find_resume', 'restore', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'make_loader',
+           'paired_init', 'build_nets', 'train_step', 'Checkpoints', 'validate', 'RunLog', 'read_log', 'Reporter',
+           'validation_stage', 'TrainingDiverged', 'train', 'TrainedModel', 'checkpoint_path', 'load_checkpoint',
+           'predict_depth_tensor', 'predict_depth', 'predict_pose', 'field_comments', 'train_arg_parser',
+           'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence', 'cli_predict']
 
 # %% ../nbs/07_train.ipynb #db6cab84
 @dataclass
@@ -88,7 +88,7 @@ class TrainConfig:
     ckpt_every: int = 1000             # steps between checkpoints (also at every epoch's end and at the last step)
     keep_last: int = 3                 # step_N.pt files kept besides last.pt and best.pt
     log_every: int = 10                # steps between two log.csv rows
-    val_every: int | None = None       # steps between validations (None: at every epoch's end)
+    val_every: int | None = None       # steps between validations and checkpoints kept for best.pt (None: at every epoch's end)
     max_bad_steps: int = 5             # stop after this many steps in a row with a non-finite loss or gradient
     grad_clip: float | None = None     # clip the global gradient norm to this value (None: no clipping)
     check_inputs: bool = False         # keep the finiteness tests of every tensor on the hot path (a host sync each)
@@ -169,8 +169,11 @@ def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
     return lr
 
 def _bf16_fast_on_cpu() -> bool:
-    "AVX-512 bf16 or AMX: oneDNN runs bf16 convolutions natively (bench/step.py: 1.8x faster than fp32 here)."
-    try: return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    """True where the CPU computes in bf16 natively (AVX-512 bf16 or AMX): there `bench/step.py` measured bf16 1.8x
+    faster than fp32. oneDNN also *accepts* bf16 on AVX-512F alone (`_is_mkldnn_bf16_supported` is True there) but
+    emulates it: on such a CPU (AVX-512F, no bf16, no AMX) bf16 was 1.3x *slower* (1062 against 816 ms a step)."""
+    cpu = getattr(torch, "cpu", None)
+    try: return bool(cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported())
     except Exception: return False
 
 def resolve_precision(cfg: TrainConfig, device: torch.device) -> str:
@@ -428,11 +431,31 @@ def make_loader(train_ds, cfg: TrainConfig, rank: int = 0, world: int = 1, pin_m
     return sampler, loader
 
 # %% ../nbs/07_train.ipynb #e170000a
+def _layer_seed(seed: int, name: str) -> int:
+    "A seed of its own for layer `name` under run seed `seed` (stable across Python processes, unlike hash())."
+    return int.from_bytes(hashlib.sha256(f"{int(seed)}/{name}".encode()).digest()[:8], "little") >> 1
+
+def paired_init(nets: nn.Module, seed: int) -> nn.Module:
+    """Xavier-uniform weights and zero biases for every (transposed) convolution of `nets`, each layer drawn from its
+    own generator seeded by (`seed`, the layer's name): two variants built with the same seed start from the same
+    weights in every layer they share by name and shape (the pose net of `final` and `single-view`, every layer but
+    the first of their depth nets), however many layers come before it. Batch norm starts at (1, 0) anyway."""
+    for name, m in nets.named_modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            g = torch.Generator().manual_seed(_layer_seed(seed, name))
+            fan_in, fan_out = nn.init._calculate_fan_in_and_fan_out(m.weight)
+            bound = math.sqrt(6.0 / (fan_in + fan_out))          # nn.init.xavier_uniform_, gain 1
+            with torch.no_grad():
+                m.weight.copy_(torch.rand(m.weight.shape, generator=g, dtype=torch.float64).mul_(2 * bound).sub_(bound))
+                if m.bias is not None: m.bias.zero_()
+    return nets
+
 def build_nets(cfg: TrainConfig, device, distributed: bool = False) -> tuple:
     """`(nets, optimizer, fp16 GradScaler or None)` of `cfg`, seeded by `cfg.seed` (torch, numpy, Python): the variant's
-    networks on `device` (SyncBatchNorm under DDP on CUDA, channels_last if asked) and Adam over their parameters."""
+    networks on `device` (SyncBatchNorm under DDP on CUDA, channels_last if asked) and Adam over their parameters.
+    The initial weights come from `paired_init`: the same seed gives two variants the same start where they share layers."""
     torch.manual_seed(cfg.seed); np.random.seed(cfg.seed % 2 ** 32); random.seed(cfg.seed)
-    nets = Nets(*cfg.variant_spec().net.build())
+    nets = paired_init(Nets(*cfg.variant_spec().net.build()), cfg.seed)
     if distributed and device.type == "cuda": nets = nn.SyncBatchNorm.convert_sync_batchnorm(nets)   # BN over the global batch
     nets.to(device)
     if cfg.memory_format == "channels_last": nets.to(memory_format=torch.channels_last)
@@ -493,14 +516,15 @@ class Checkpoints:
 @torch.no_grad()
 def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch_size: int = 4) -> dict:
     """Validation on `val_ds`: depth metrics after per-image median scaling where the data has depth (Abs Rel, RMSE,
-    d<1.25, and the constant-depth prediction's Abs Rel for reference), else the unweighted photometric error of the
-    best-warped source with the predicted depth and pose."""
+    d<1.25, and the constant-depth prediction's Abs Rel for reference; where it also has moving-object masks, the Abs
+    Rel pooled over the moving pixels, `abs_rel_moving`), else the unweighted photometric error of the best-warped
+    source with the predicted depth and pose."""
     was = nets.training
     nets.eval()
     dl = DataLoader(SeededDataset(val_ds), batch_size=batch_size, sampler=[(i, 0) for i in range(len(val_ds))],
                     collate_fn=collate_snippets, num_workers=0)
     sums, n = dict(abs_rel=0.0, rmse=0.0, a1=0.0, abs_rel_const=0.0, photo=0.0), 0
-    n_photo = 0
+    n_photo, mv_sum, mv_n = 0, 0.0, 0
     for b in dl:
         if b is None: continue
         b = _to(b, device, None)
@@ -508,11 +532,15 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
             disps, poses = nets(b["tgt"], b["srcs"])
         D = disp_to_depth(disps[0][0].float())
         if "gt_depth" in b:
-            for g, p in zip(b["gt_depth"], D):
+            mvs = b["moving"] if "moving" in b else [None] * len(D)
+            for g, p, mv in zip(b["gt_depth"], D, mvs):
                 m = g > 1e-3
                 if m.sum() < 10: continue
+                sel = None if mv is None else mv[m]
                 g, p = g[m].double(), p[m].double()
                 p = p * g.median() / p.median()
+                if sel is not None and sel.any():     # pooled over the moving pixels, after the image's scaling
+                    mv_sum += ((g[sel] - p[sel]).abs() / g[sel]).sum().item(); mv_n += int(sel.sum())
                 sums["abs_rel"] += ((g - p).abs() / g).mean().item()
                 sums["rmse"] += ((g - p) ** 2).mean().sqrt().item()
                 sums["a1"] += (torch.maximum(g / p, p / g) < 1.25).double().mean().item()
@@ -532,13 +560,15 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
     nets.train(was)
     out = {"photo": sums["photo"] / max(n_photo, 1), "n": n_photo}
     if n: out.update({k: sums[k] / n for k in ("abs_rel", "rmse", "a1", "abs_rel_const")}, n_depth=n)
+    if mv_n: out["abs_rel_moving"] = mv_sum / mv_n
     out["metric"] = "abs_rel" if n else "photo"
     return out
 
 
 # %% ../nbs/07_train.ipynb #83b617d5
 LOG_FIELDS = ["kind", "step", "epoch", "elapsed_s", "lr", "total", "photo", "ssim", "smooth", "depth", "epi_weight", "epi_share",
-              "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo", "message"]
+              "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo", "message",
+              "val_abs_rel_moving"]
 
 class RunLog:
     "`log.csv` of a run: one row per logged step, validation or skipped step; truncated to a checkpoint on resume."
@@ -634,7 +664,7 @@ class Reporter:
     def validation(self, state: TrainState, v: dict):
         if not self.active: return
         self.log.write(kind="val", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(),
-                       **{f"val_{k}": x for k, x in v.items() if k in ("abs_rel", "rmse", "a1", "abs_rel_const", "photo")})
+                       **{f"val_{k}": x for k, x in v.items() if k in ("abs_rel", "rmse", "a1", "abs_rel_const", "photo", "abs_rel_moving")})
         self.tb.scalars(state.step, "val", v)
         self.say(f"step {state.step}: validation " + ", ".join(f"{k} {v[k]:.4f}" for k in ("abs_rel", "abs_rel_const", "photo") if k in v))
 
@@ -773,8 +803,9 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
                         elif st.step % cfg.ckpt_every == 0: _save(ckpts, nets, cfg, opt, scaler, st, report)
                     else:
                         st.epoch, st.position = st.epoch + 1, 0           # the epoch is complete
-                        _save(ckpts, nets, cfg, opt, scaler, st, report,
-                              validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
+                        if not cfg.val_every:    # validate and keep a checkpoint at epoch ends unless steps decide
+                            _save(ckpts, nets, cfg, opt, scaler, st, report,
+                                  validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
                         continue
                 except RuntimeError as e:                                 # DataLoader workers die on Ctrl-C
                     if stop.set: raise KeyboardInterrupt from e
