@@ -438,13 +438,20 @@ def learning_curves(curves, path, dpi: int = 110) -> Path:
                 m = g.groupby("step").agg({col: "mean", "minutes": "mean"}).reset_index()
                 ax.plot(m[x], m[col], ".-", color=c, lw=1.6, ms=3, label=f"{n} ({g['run'].nunique()} seeds)" if row == j == 0 else None)
     const = curves["val_abs_rel_const"].dropna()
+    # the first validations of a run can spike far above the constant (a depth net not yet scaled): the axes stop at
+    # twice the constant's Abs Rel (top) and twice the median first moving-pixel value (bottom), so the rest is readable
+    first = curves.sort_values("step").groupby("run").first()
+    tops = [2 * float(const.mean()) if len(const) else None, 2 * float(first["val_abs_rel_moving"].median())]
     for j in range(2):
         if len(const): axes[0][j].axhline(float(const.mean()), color="gray", ls=":", lw=1, label="constant depth" if j == 0 else None)
+        for r, top in enumerate(tops):
+            col = ("val_abs_rel", "val_abs_rel_moving")[r]
+            if top and np.isfinite(top) and float(curves[col].max()) > top: axes[r][j].set_ylim(0, top)
         axes[0][j].set_ylabel("validation Abs Rel", fontsize=8); axes[1][j].set_ylabel("Abs Rel, moving-car pixels", fontsize=8)
         axes[1][j].set_xlabel(("step", "minutes of training (wall time)")[j], fontsize=8)
         for r in range(2): axes[r][j].tick_params(labelsize=7); axes[r][j].grid(alpha=0.2)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle("Learning curves on the validation world (thin: one seed; bold: mean over seeds)", fontsize=9)
+    fig.suptitle("Learning curves on the validation world (thin: one seed; bold: mean over seeds; early spikes cut off)", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp: fig.savefig(tmp, dpi=dpi)
