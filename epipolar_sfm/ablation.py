@@ -163,15 +163,15 @@ def make_validation_world(out, preset: Preset, world_seed: int = 0, workers: int
 
 def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> TrainConfig:
     "The `TrainConfig` of one run of the study."
+    ckpt_every = max(50, (preset.steps or 10 ** 9) // 4)
     return TrainConfig(data=str(train_root), val_data=None if val_root is None else str(val_root), val_max=preset.val_max,
                        variant=job.variant, loss=dict(job.loss), net={"width": preset.width} if preset.width != 1 else {},
                        size=tuple(preset.size), batch_size=preset.batch_size, steps=preset.steps, epochs=preset.epochs,
                        lr=preset.lr, seed=job.seed, workers=preset.workers, precision=preset.precision,
-                       ckpt_every=max(50, (preset.steps or 10 ** 9) // 4), log_every=25, progress=False,
+                       ckpt_every=ckpt_every, log_every=25, progress=False,
                        # validation every tenth of the run; without validation data the same setting keeps
                        # checkpoints to ckpt_every instead of every epoch's end (8 steps on 35 frames: 25 MB each)
-                       val_every=(max(25, preset.steps // 10) if val_root is not None else max(50, preset.steps // 4))
-                       if preset.steps else None,
+                       val_every=(max(25, preset.steps // 10) if val_root is not None else ckpt_every) if preset.steps else None,
                        tensorboard="off", out=str(Path(runs_dir) / job.folder))
 
 def _done(run: Path, cfg: TrainConfig) -> bool:
@@ -325,14 +325,16 @@ def t_quantile(q: float, df: float) -> float:
     "The `q` quantile of Student's t with `df` degrees of freedom (bisection on `t_cdf`)."
     if not 0 < q < 1: raise ValueError(f"q: expected 0 < q < 1, got {q}")
     if not df > 0: raise ValueError(f"df: expected > 0, got {df}")
-    lo, hi = -1e4, 1e4
+    hi = 1.0
+    while t_cdf(hi, df) < max(q, 1 - q): hi *= 2         # a bracket wide enough for any q (df 1: 31821 at 0.99999)
+    lo = -hi
     for _ in range(200):
         mid = (lo + hi) / 2
         if t_cdf(mid, df) < q: lo = mid
         else: hi = mid
     return (lo + hi) / 2
 
-# (claim, A, B, what differs): "A beats B" holds when A's measure is lower (better) at every seed's pair, on average
+# (claim, A, B, what differs): "A beats B" holds when the whole t-interval of A - B (lower is better) is below 0
 CLAIMS = [
     ("two views into the depth net beat one", "first-order", "single-view", "the depth net's input (both first-order)"),
     ("the epipolar weight helps", "first-order", "no-epi", "the epipolar weight (both first-order, two views)"),
@@ -756,14 +758,16 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         # the paper's claims, paired by seed, and the learning curves on the validation world
         claims = paired_claims(rows)
         with atomic_path(out / "claims.csv", suffix=".csv") as tmp: claims.to_csv(tmp, index=False)
-        cf = curves_frame({j.name: [c.out for jj, c in zip(jobs, cfgs) if jj.name == j.name] for j in jobs})
+        folders = {}
+        for j, c in zip(jobs, cfgs): folders.setdefault(j.name, []).append(c.out)
+        cf = curves_frame(folders)
         flat = flattened_table(cf) if len(cf) else None
         with atomic_path(out / "curves.csv", suffix=".csv") as tmp: cf.to_csv(tmp, index=False)
         if len(cf): learning_curves(cf, out / "learning_curves.png")
         n_flat = "" if flat is None else f" {int(flat.flattened.sum())} of {len(flat)} runs had flattened (validation Abs Rel within 2% over their last fifth)."
-        atomic_write_text(out / "claims.md", claims_markdown(claims, f"Paired by seed: {budget}; A − B of the held-out Abs Rel "
-                                                          f"(negative: A better).{n_flat}"))
-        md = md + "\n" + (out / "claims.md").read_text()
+        claims_md = claims_markdown(claims, f"Paired by seed: {budget}; A − B of the held-out Abs Rel (negative: A better).{n_flat}")
+        atomic_write_text(out / "claims.md", claims_md)
+        md = md + "\n" + claims_md
         atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), world_seed=world_seed,
                                                              command=command, seconds=res["seconds"]), indent=1) + "\n")
         if results is not None:

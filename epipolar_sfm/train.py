@@ -85,10 +85,10 @@ class TrainConfig:
     compile: bool = False              # torch.compile the networks (minutes of compilation first)
     device: str = "auto"               # auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps
     augment: bool = True               # random scale, crop and flip of the snippets (K and E follow)
-    ckpt_every: int = 1000             # steps between checkpoints (also at every epoch's end and at the last step)
+    ckpt_every: int = 1000             # steps between checkpoints (also at the last step, and at every epoch's end unless val_every is set)
     keep_last: int = 3                 # step_N.pt files kept besides last.pt and best.pt
     log_every: int = 10                # steps between two log.csv rows
-    val_every: int | None = None       # steps between validations and checkpoints kept for best.pt (None: at every epoch's end)
+    val_every: int | None = None       # steps between validations, each with a checkpoint for best.pt (None: at every epoch's end)
     max_bad_steps: int = 5             # stop after this many steps in a row with a non-finite loss or gradient
     grad_clip: float | None = None     # clip the global gradient norm to this value (None: no clipping)
     check_inputs: bool = False         # keep the finiteness tests of every tensor on the hot path (a host sync each)
@@ -430,7 +430,7 @@ def make_loader(train_ds, cfg: TrainConfig, rank: int = 0, world: int = 1, pin_m
                         collate_fn=collate_snippets, pin_memory=pin_memory, persistent_workers=cfg.workers > 0)
     return sampler, loader
 
-# %% ../nbs/07_train.ipynb #e170000a
+# %% ../nbs/07_train.ipynb #a11ed5e3
 def _layer_seed(seed: int, name: str) -> int:
     "A seed of its own for layer `name` under run seed `seed` (stable across Python processes, unlike hash())."
     return int.from_bytes(hashlib.sha256(f"{int(seed)}/{name}".encode()).digest()[:8], "little") >> 1
@@ -450,6 +450,7 @@ def paired_init(nets: nn.Module, seed: int) -> nn.Module:
                 if m.bias is not None: m.bias.zero_()
     return nets
 
+# %% ../nbs/07_train.ipynb #e170000a
 def build_nets(cfg: TrainConfig, device, distributed: bool = False) -> tuple:
     """`(nets, optimizer, fp16 GradScaler or None)` of `cfg`, seeded by `cfg.seed` (torch, numpy, Python): the variant's
     networks on `device` (SyncBatchNorm under DDP on CUDA, channels_last if asked) and Adam over their parameters.
@@ -567,8 +568,8 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
 
 # %% ../nbs/07_train.ipynb #83b617d5
 LOG_FIELDS = ["kind", "step", "epoch", "elapsed_s", "lr", "total", "photo", "ssim", "smooth", "depth", "epi_weight", "epi_share",
-              "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo", "message",
-              "val_abs_rel_moving"]
+              "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo",
+              "val_abs_rel_moving", "message"]
 
 class RunLog:
     "`log.csv` of a run: one row per logged step, validation or skipped step; truncated to a checkpoint on resume."
