@@ -9,6 +9,8 @@ evaluated the same way on the held-out world, beside a constant-depth prediction
     python bench/peer_baseline.py ... --only peer        # one model (results are kept per run: rerun to fill the rest)
     python bench/peer_baseline.py ... --only ours --tag smooth0.1 --loss '{"lambda_smooth": 0.1}'   # one change
     python bench/peer_baseline.py ... --check-pose       # the pose convention: peer's inverse_warp vs our T_{t->s}
+    python bench/peer_baseline.py ... --minutes 5 --runs /tmp/peer/5min   # one wall-clock budget: every row trains
+                                                         # 5 minutes (as many steps as it gets), then the table
     python bench/peer_baseline.py ... --only ours --variant final --net '{"width": 0.25}' --tag final_w0.25
                                                          # any variant (2- and 3-view depth nets see the previous
                                                          # frames, as eval-depth does) at any width
@@ -186,7 +188,9 @@ def train_peer(a, run: Path) -> dict:
         return r
 
     curve, log, step, epoch, t0 = [], [], 0, 0, time.time()
-    while step < a.steps:
+    budget = None if a.minutes is None else 60.0 * a.minutes
+    out_of_time = lambda: budget is not None and time.time() - t0 >= budget
+    while step < a.steps and not out_of_time():
         sampler.set_epoch(epoch, 0)
         for b in loader:
             if b is None: continue
@@ -197,7 +201,7 @@ def train_peer(a, run: Path) -> dict:
             if step % a.val_every == 0 and step < a.steps:
                 r = val(); curve.append(dict(step=step, abs_rel=r["abs_rel"], depth_cv=r["depth_cv"]))
                 print(f"peer step {step}: val abs_rel {r['abs_rel']:.4f} depth_cv {r['depth_cv']:.3f}", flush=True)
-            if step >= a.steps: break
+            if step >= a.steps or out_of_time(): break
         epoch += 1
     wall = time.time() - t0
     res = val()
@@ -210,15 +214,17 @@ def train_peer(a, run: Path) -> dict:
 # --------------------------------------------------------------------------------------------------- our variant
 def train_ours(a, run: Path) -> dict:
     from epipolar_sfm.losses import disp_to_depth
-    from epipolar_sfm.train import TrainConfig, read_log, train
+    from epipolar_sfm.train import TrainConfig, read_checkpoint, read_log, train
     net = {"width": 1.0, **json.loads(a.net)}; loss = json.loads(a.loss)      # --net may set the width
     cfg = TrainConfig(data=a.data, val_data=a.val, val_max=64, variant=a.variant, size=tuple(a.size), batch_size=a.batch,
                       steps=a.steps, lr=a.lr, warmup_steps=a.warmup, seed=a.seed, workers=0, net=net, loss=loss,
                       precision=a.precision, val_every=a.val_every, ckpt_every=10 ** 6, log_every=a.log_every,
+                      time_limit_min=a.minutes,
                       tensorboard="off", progress=False, out=str(run / "train"))
     t0 = time.time()
     _, nets = train(cfg, return_nets=True)
     wall = time.time() - t0
+    steps_done = int(read_checkpoint(run / "train" / "checkpoints" / "last.pt")["step"])
     dn = nets.depth_net.eval()
     # a k-view depth net sees the target, then the previous frame(s) (the snippet's sources in order), as eval-depth does
     views = lambda b: torch.cat([b["tgt"], *[b["srcs"][:, i] for i in range(dn.n_views - 1)]], 1)
@@ -230,7 +236,7 @@ def train_ours(a, run: Path) -> dict:
                  for r in tr.itertuples()]
     for r in train_log[:: max(1, len(train_log) // 8)]:
         print(f"ours step {r['step']}: loss {r['loss']:.4g} photo {r['photo']:.4g} smooth {r['smooth']:.4g}")
-    return dict(name=f"epipolar_sfm {a.variant} variant" + (f" [{a.tag}]" if a.tag else ""), kind="ours", steps=a.steps,
+    return dict(name=f"epipolar_sfm {a.variant} variant" + (f" [{a.tag}]" if a.tag else ""), kind="ours", steps=steps_done,
                 wall_s=wall, variant=a.variant, net_overrides=net, loss_overrides=loss, warmup_steps=a.warmup, lr=a.lr,
                 precision=a.precision, metrics=res, curve=curve, train_log=train_log)
 
@@ -295,7 +301,9 @@ def main(argv=None):
     p.add_argument("--out", default=None, help="write the table as JSON here")
     p.add_argument("--only", choices=["peer", "ours", "const", "table"], default=None, help="do just this one")
     p.add_argument("--check-pose", action="store_true", help="only the pose-convention check")
-    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default 800; with --minutes: no step limit)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="one wall-clock budget: every run trains this many minutes (peer: its loop; ours: time_limit_min)")
     p.add_argument("--size", type=int, nargs=2, default=(64, 208))
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--lr", type=float, default=2e-4)
@@ -311,6 +319,7 @@ def main(argv=None):
     p.add_argument("--warmup", type=int, default=0, help="ours: TrainConfig.warmup_steps")
     p.add_argument("--tag", default="", help="a name for this run (its folder: <kind>[_<tag>])")
     a = p.parse_args(argv)
+    if a.steps is None: a.steps = 10 ** 9 if a.minutes is not None else 800
     torch.set_num_threads(a.threads)
     runs = Path(a.runs); runs.mkdir(parents=True, exist_ok=True)
     if a.check_pose:

@@ -78,13 +78,18 @@ PRESETS = {
     # the 2 GHz 2-core machine of session 4
     "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
                                    study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view")),
+    # the two claims the short budget reversed (2nd- vs 1st-order smoothness, ours vs SfMLearner) at four times its
+    # steps: 15 runs of 1200 steps, about 140 minutes two at a time on that machine (not yet run: see the README)
+    "synthetic-cpu-long": Preset(lr=1e-3, steps=1200, seeds=(0, 1, 2, 3, 4),
+                                 study=("final", "first-order", "sfmlearner smooth 0.005")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
-    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; final with 3 seeds,
-    # the other rows with one (1000 steps: 22 minutes a run, two at a time, on the 2 GHz 2-core machine of session 3);
-    # the pose row trains on the odometry slice (sequence 06)
+    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; every row with 3
+    # seeds but monodepth2's own auto-mask (final+, one: it does not learn here); 1000 steps take 15 minutes a run in
+    # fp32, two at a time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
-                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+"),
-                           pose_data="kitti_odometry", full_seeds=("final",), pose_steps=500),
+                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+"),
+                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05"),
+                           pose_steps=500),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
 }
@@ -103,6 +108,9 @@ STUDY = [
     ("three-view", "three-view", {}, "first"),
     ("three-view-large", "three-view-large", {}, "first"),
     ("final+", "final+", {}, "first"),
+    # final+ with the auto-mask restricted to pixels the frames leave unchanged (e_id < 0.05; see `losses`): on the
+    # KITTI-360 slice at 208x64 a quarter of the pixels have e_id < 0.086 and half < 0.25 between neighbours
+    ("final+ tau 0.05", "final+", {"automask_threshold": 0.05}, "all"),
     # the epipolar weight study (beyond the paper): the algebraic residual at larger scales, and the Sampson distance
     ("final epi x10", "final", {"epipolar_scale": 10.0}, "all"),
     ("final epi x100", "final", {"epipolar_scale": 100.0}, "all"),
@@ -752,7 +760,7 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         atomic_write_text(out / "ablation_table.md", md)
         firsts = {}
         for j, c in zip(jobs, cfgs):
-            if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+") and j.name not in firsts and not status.get(str(c.out)):
+            if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+", "final+ tau 0.05") and j.name not in firsts and not status.get(str(c.out)):
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
         # the paper's claims, paired by seed, and the learning curves on the validation world

@@ -78,6 +78,7 @@ class TrainConfig:
     lr_gamma: float = 0.5              # schedule step: factor of each decay
     steps: int | None = None           # optimisation steps in all (None: `epochs` epochs)
     epochs: int = 26                   # passes over the training snippets, when `steps` is None
+    time_limit_min: float | None = None  # stop, with a checkpoint, at the first step after this many minutes (over resumes)
     seed: int = 0                      # seed of the initial weights, the data order and the augmentation
     workers: int = 2                   # DataLoader processes that decode snippets (0: in this process)
     precision: str = "auto"            # auto (bf16 where measured faster: CUDA with bf16, CPUs with AVX-512 bf16/AMX), fp32, bf16, fp16
@@ -118,6 +119,8 @@ class TrainConfig:
             if v is not None and not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"TrainConfig.{k}: expected an integer >= 1 or None, got {v!r}")
         if not self.lr > 0: raise ValueError(f"TrainConfig.lr: expected > 0, got {self.lr}")
+        if self.time_limit_min is not None and not self.time_limit_min > 0:
+            raise ValueError(f"TrainConfig.time_limit_min: expected minutes > 0 or None, got {self.time_limit_min!r}")
         if self.workers < 0: raise ValueError(f"TrainConfig.workers: expected >= 0, got {self.workers}")
         self.variant_spec()                                 # unknown variant or override fields fail here
 
@@ -152,7 +155,7 @@ class TrainConfig:
         return cls.from_dict(d)
 
 # fields that may change between the first run and a resumed one without changing what is trained
-RESUMABLE_FIELDS = ("steps", "epochs", "workers", "ckpt_every", "keep_last", "log_every", "val_every", "tensorboard",
+RESUMABLE_FIELDS = ("steps", "epochs", "time_limit_min", "workers", "ckpt_every", "keep_last", "log_every", "val_every", "tensorboard",
                     "progress", "device", "compile", "check_inputs", "debug_nan_steps", "max_bad_steps", "val_max")
 
 
@@ -656,6 +659,11 @@ class Reporter:
         self.tb.scalars(state.step, "train", dict(row, lr=lr, snippets_per_s=sps))
         self.bar.set_postfix(loss=f"{row['total']:.4f}", photo=f"{row['photo']:.4f}", snip_s=f"{sps:.1f}")
 
+    def stop(self, state: TrainState, lr: float, why: str):
+        if not self.active: return
+        self.log.write(kind="stop", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(), lr=lr, message=why)
+        self.say(f"step {state.step}: {why}; stopped with a checkpoint")
+
     def skip(self, state: TrainState, lr: float):
         if not self.active: return
         self.log.write(kind="skip", step=state.step, epoch=state.epoch, elapsed_s=self.elapsed(), lr=lr,
@@ -771,7 +779,9 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
         validation_stage(nets, val_ds, cfg, device, precision, st, report)
     try:
         with _StopFlag() as stop, finite_checks(cfg.check_inputs):
-            while st.step < total:
+            # a resumed run whose budget is spent trains nothing; a new one makes at least one step
+            out_of_time = st.step > 0 and cfg.time_limit_min is not None and _out_of_time(report, cfg, distributed, device)
+            while st.step < total and not out_of_time:
                 sampler.set_epoch(st.epoch, st.position)
                 try:
                     for b in loader:
@@ -798,6 +808,10 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
                         report.bar.update(1)
                         if stop.set: raise KeyboardInterrupt
                         if st.step >= total: break
+                        if cfg.time_limit_min is not None and _out_of_time(report, cfg, distributed, device):
+                            out_of_time = True
+                            report.stop(st, lr, f"time limit of {cfg.time_limit_min:g} min reached at step {st.step} of {total}")
+                            break
                         if cfg.val_every and st.step % cfg.val_every == 0:
                             _save(ckpts, nets, cfg, opt, scaler, st, report,
                                   validation_stage(nets, val_ds, cfg, device, precision, st, report, last_batch))
@@ -822,6 +836,12 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
         report.close()
     if distributed: dist.barrier()
     return run, nets
+
+def _out_of_time(report: Reporter, cfg: TrainConfig, distributed: bool, device) -> bool:
+    "Whether the run has used its `time_limit_min`: rank 0's clock decides, for every rank alike (no rank waits alone)."
+    over = torch.tensor(float(report.elapsed() >= 60.0 * cfg.time_limit_min), device=device)
+    if distributed: dist.broadcast(over, 0)
+    return bool(over.item())
 
 def _save(ckpts: Checkpoints, nets, cfg, opt, scaler, st: TrainState, report: Reporter, val=None):
     st.elapsed_s = report.elapsed()
