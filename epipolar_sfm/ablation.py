@@ -110,7 +110,7 @@ STUDY = [
     ("final+", "final+", {}, "first"),
     # final+ with the auto-mask restricted to pixels the frames leave unchanged (e_id < 0.05; see `losses`): on the
     # KITTI-360 slice at 208x64 a quarter of the pixels have e_id < 0.086 and half < 0.25 between neighbours
-    ("final+ tau 0.05", "final+", {"automask_threshold": 0.05}, "all"),
+    ("final+ tau 0.05", "final+", {"automask_threshold": 0.05}, "first"),
     # the epipolar weight study (beyond the paper): the algebraic residual at larger scales, and the Sampson distance
     ("final epi x10", "final", {"epipolar_scale": 10.0}, "all"),
     ("final epi x100", "final", {"epipolar_scale": 100.0}, "all"),
