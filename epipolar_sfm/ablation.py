@@ -83,12 +83,12 @@ PRESETS = {
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1200, seeds=(0, 1, 2, 3, 4),
                                  study=("final", "first-order", "sfmlearner smooth 0.005")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
-    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; every row with 3
-    # seeds but monodepth2's own auto-mask (final+, one: it does not learn here); 1000 steps take 15 minutes a run in
-    # fp32, two at a time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
+    # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
+    # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps take about 17 minutes a run in fp32, two at a
+    # time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
                            test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+"),
-                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05"),
+                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005"),
                            pose_steps=500),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),

@@ -305,6 +305,7 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
             photo = per_img(e, torch.ones_like(e), L)
         else:
             photo = per_img(torch.where(keep, e, torch.zeros_like(e)), keep.to(err.dtype), L)
+        photo = photo * S                          # the minimum replaces the sum over the S sources: same weight
         return photo, ssim_t, w_sum, w_cnt, keep.to(err.dtype).mean().detach() * G
     photo = per_img(err * w if w is not None else err, m, G)
     if d is not None: ssim_t = per_img(d * w if (w is not None and cfg.epipolar_on_ssim) else d, m, G)
