@@ -838,10 +838,13 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
     return run, nets
 
 def _out_of_time(report: Reporter, cfg: TrainConfig, distributed: bool, device) -> bool:
-    "Whether the run has used its `time_limit_min`: rank 0's clock decides, for every rank alike (no rank waits alone)."
-    over = torch.tensor(float(report.elapsed() >= 60.0 * cfg.time_limit_min), device=device)
-    if distributed: dist.broadcast(over, 0)
-    return bool(over.item())
+    """Whether the run has used its `time_limit_min`. Alone, a clock reading (no tensor, no device sync on the hot path);
+    under DDP rank 0's clock decides for every rank alike (one broadcast a step, so no rank waits alone)."""
+    over = report.elapsed() >= 60.0 * cfg.time_limit_min
+    if not distributed: return over
+    flag = torch.tensor(float(over), device=device)
+    dist.broadcast(flag, 0)
+    return bool(flag.item())
 
 def _save(ckpts: Checkpoints, nets, cfg, opt, scaler, st: TrainState, report: Reporter, val=None):
     st.elapsed_s = report.elapsed()
