@@ -43,6 +43,17 @@ batch 4, seed 0, width 1, bf16 nets, 1 thread on a loaded 2-core machine; times 
     ... [smooth0.005]  --loss '{"lambda_smooth": 0.005}'  0.2885  20.92  0.577  2.813    400    398
     constant depth                                   0.5259  21.09  0.279  0.000      0      0
 
+One budget (session 6, issue 16; `--minutes 8 --precision fp32`, the claims study's world 0: training world-0-train,
+scored on world-0-test, 1 thread each, two runs at a time on the 2 GHz 2-core Xeon; seed 0):
+
+    row                                              AbsRel   RMSE    a1   depth_cv steps wall s
+    SfmLearner-Pytorch code (width 1, lr 2e-4)       0.2986  17.00  0.506  0.433    299    481
+    ours final, width 0.25, lr 1e-3, --loss '{"reg_warmup_steps": 300}'
+                                                     0.2750  11.33  0.619  1.006    537    487
+    ours final, width 1, lr 1e-3, warm-up 70         0.3044  11.81  0.575  1.466    163    505
+    ours sfmlearner, width 1, lr 1e-3, smooth 0.005  0.3142  31.65  0.544  3.834    252    507
+    constant depth                                   0.5676  20.36  0.301  0.000      0      0
+
 --check-pose: the true pose gt_T (T_{t->s}) through the peer's inverse_warp gives the same image as ours (|peer - ours|
 0.00000) and the lowest L1 (0.0253, vs 0.0984 with the inverse pose, 0.0842 with none): the conventions agree.
 

@@ -77,7 +77,8 @@ PRESETS = {
     # order, augmentation and initial weights of the shared layers); 300 steps fit 30 runs in about 75 minutes of
     # the 2 GHz 2-core machine of session 4
     "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
-                                   study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view")),
+                                   study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view",
+                                          "final warm-up 100", "first-order warm-up 100")),
     # the two claims the short budget reversed (2nd- vs 1st-order smoothness, ours vs SfMLearner) at four times its
     # steps: 15 runs of 1200 steps, about 140 minutes two at a time on that machine (not yet run: see the README)
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1200, seeds=(0, 1, 2, 3, 4),
@@ -87,8 +88,8 @@ PRESETS = {
     # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps take about 17 minutes a run in fp32, two at a
     # time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
-                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+"),
-                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005"),
+                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up"),
+                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final warm-up"),
                            pose_steps=500),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
@@ -111,6 +112,11 @@ STUDY = [
     # final+ with the auto-mask restricted to pixels the frames leave unchanged (e_id < 0.05; see `losses`): on the
     # KITTI-360 slice at 208x64 a quarter of the pixels have e_id < 0.086 and half < 0.25 between neighbours
     ("final+ tau 0.05", "final+", {"automask_threshold": 0.05}, "first"),
+    # final with its regularisers ramped up from 0 over the first 300 steps (`LossConfig.reg_warmup_steps`, see `losses`)
+    ("final warm-up", "final", {"reg_warmup_steps": 300}, "first"),
+    # the smoothness claim with both regularisers warmed up over the first third of a 300-step run
+    ("final warm-up 100", "final", {"reg_warmup_steps": 100}, "first"),
+    ("first-order warm-up 100", "first-order", {"reg_warmup_steps": 100}, "first"),
     # the epipolar weight study (beyond the paper): the algebraic residual at larger scales, and the Sampson distance
     ("final epi x10", "final", {"epipolar_scale": 10.0}, "all"),
     ("final epi x100", "final", {"epipolar_scale": 100.0}, "all"),
@@ -349,6 +355,9 @@ CLAIMS = [
     ("second-order smoothness beats first-order", "final", "first-order", "the smoothness order"),
     ("ours beats SfMLearner", "final", "sfmlearner smooth 0.005", "the whole method"),
     ("three views into the depth net beat two", "three-view", "final", "the depth net's input"),
+    # beyond the paper: does the reversal of the smoothness claim come from final's slow start?
+    ("second-order beats first-order, both warmed up", "final warm-up 100", "first-order warm-up 100",
+     "the smoothness order, with lambda_smooth and lambda_depth ramped up over the first 100 steps"),
 ]
 
 def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: float = 0.95) -> "pd.DataFrame":

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'error_line', 'main', 'geometry_selfcheck', 'run_demo',
-           'cli_demo']
+__all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'error_line', 'main', 'geometry_selfcheck',
+           'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -246,6 +246,7 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
 
 DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequences=1, test_frames=30,
                    width=0.25, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
+DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of both methods (see `losses`)
 
 def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: int = 0, workers=1,
              verbose: bool = True) -> dict:
@@ -292,11 +293,15 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     # the baseline with the smoothness weight that lets SfMLearner learn at this size (see `ablation`)
     # validation (log.csv, best.pt) on a world of its own, never the held-out world the table reports
     val_root = make_validation_world(out / "data", p, seed, workers=workers, progress=verbose)
-    cfgs = [job_config(Job("final", "final", (), seed), p, train_root, val_root, out / "runs"),
-            job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005),), seed), p, train_root, val_root, out / "runs")]
+    # both with lambda_smooth and lambda_depth ramped up over the first 300 steps (`LossConfig.reg_warmup_steps`):
+    # measured here, it takes `final` from 0.331 to 0.269 held-out in the same 550 steps (README, The demo)
+    wu = ("reg_warmup_steps", min(DEMO_WARMUP, steps // 2))
+    cfgs = [job_config(Job("final", "final", (wu,), seed), p, train_root, val_root, out / "runs"),
+            job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005), wu), seed), p, train_root, val_root, out / "runs")]
     say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
         f"(batch {p.batch_size}, width {p.width}, "
-        f"{resolve_precision(TrainConfig(precision=p.precision), torch.device('cpu'))} on CPU); logs in {out / 'runs'}")
+        f"{resolve_precision(TrainConfig(precision=p.precision), torch.device('cpu'))} on CPU, the regularisers ramped up over "
+        f"the first {wu[1]} steps); logs in {out / 'runs'}")
     status = run_jobs(cfgs, p.parallel, p.threads, progress=verbose)
     failed = [k for k, v in status.items() if v]
     if failed: raise RuntimeError(f"training failed for {failed}; see train.out in those folders")

@@ -172,6 +172,7 @@ class LossConfig:
     min_reprojection: bool = False      # monodepth2: per pixel, the smaller error over the sources (SSIM + weighted L1)
     automask: bool = False              # monodepth2: drop pixels that the unwarped source already explains better
     automask_threshold: float | None = None  # mask only where the unwarped error is also below this (None: monodepth2)
+    reg_warmup_steps: int = 0           # lambda_smooth and lambda_depth ramp linearly from 0 over these training steps (0: off)
 
     def __post_init__(self):
         choices = dict(epipolar_residual=("algebraic", "sampson"), smoothness=SMOOTHNESS_ORDERS,
@@ -190,6 +191,16 @@ class LossConfig:
             raise ValueError(f"LossConfig.automask_threshold: needs automask=True and a value > 0, got {self.automask_threshold!r}")
         if not (isinstance(self.n_scales, int) and self.n_scales >= 1):
             raise ValueError(f"LossConfig.n_scales: expected an int >= 1, got {self.n_scales!r}")
+        if not (isinstance(self.reg_warmup_steps, int) and self.reg_warmup_steps >= 0):
+            raise ValueError(f"LossConfig.reg_warmup_steps: expected an int >= 0, got {self.reg_warmup_steps!r}")
+
+    def at_step(self, step: int) -> "LossConfig":
+        """The objective at training step `step` (0-based): with `reg_warmup_steps` N, lambda_smooth and lambda_depth
+        times min(1, (step + 1) / N); the config itself once the warm-up is over (or without one)."""
+        n = self.reg_warmup_steps
+        if n <= 0 or step + 1 >= n: return self
+        f = (step + 1) / n
+        return dataclasses.replace(self, lambda_smooth=self.lambda_smooth * f, lambda_depth=self.lambda_depth * f)
 
     def replace(self, **changes) -> "LossConfig":
         "A copy with some fields changed."

@@ -790,7 +790,7 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
                         b = last_batch = _to(b, device, mf)
                         lr = lr_at(cfg, st.step, total)
                         st.attempt += 1
-                        ok, terms = train_step(fwd, b, opt, spec.loss, lr, precision, scaler, cfg.grad_clip,
+                        ok, terms = train_step(fwd, b, opt, spec.loss.at_step(st.step), lr, precision, scaler, cfg.grad_clip,
                                                poison=st.attempt in cfg.debug_nan_steps)
                         if not ok:
                             st.bad_steps += 1
