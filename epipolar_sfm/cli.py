@@ -293,8 +293,9 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     # the baseline with the smoothness weight that lets SfMLearner learn at this size (see `ablation`)
     # validation (log.csv, best.pt) on a world of its own, never the held-out world the table reports
     val_root = make_validation_world(out / "data", p, seed, workers=workers, progress=verbose)
-    # both with lambda_smooth and lambda_depth ramped up over the first 300 steps (`LossConfig.reg_warmup_steps`):
-    # measured here, it takes `final` from 0.331 to 0.269 held-out in the same 550 steps (README, The demo)
+    # both with lambda_smooth and lambda_depth ramped up over the first half of the run, at most DEMO_WARMUP steps
+    # (`LossConfig.reg_warmup_steps`): measured on this demo's data, 300 steps of it take `final` from 0.331 to 0.269
+    # held-out in the same 550 steps (README, The demo)
     wu = ("reg_warmup_steps", min(DEMO_WARMUP, steps // 2))
     cfgs = [job_config(Job("final", "final", (wu,), seed), p, train_root, val_root, out / "runs"),
             job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005), wu), seed), p, train_root, val_root, out / "runs")]
