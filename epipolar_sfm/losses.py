@@ -200,7 +200,7 @@ class LossConfig:
         n = self.reg_warmup_steps
         if n <= 0 or step + 1 >= n: return self
         f = (step + 1) / n
-        return dataclasses.replace(self, lambda_smooth=self.lambda_smooth * f, lambda_depth=self.lambda_depth * f)
+        return self.replace(lambda_smooth=self.lambda_smooth * f, lambda_depth=self.lambda_depth * f)
 
     def replace(self, **changes) -> "LossConfig":
         "A copy with some fields changed."
