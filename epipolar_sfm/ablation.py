@@ -69,6 +69,12 @@ class Preset:
     pose_data: str | None = None       # real frames: an odometry fixture for the pose row (final, first seed)
     full_seeds: tuple | None = None    # real frames: the entries trained with every seed (None: all; others: the first)
     pose_steps: int | None = None      # real frames: steps of the pose row (None: `steps`)
+    world: tuple = ()                  # synthetic: hard footage, (option, value) pairs of `make_synthetic_dataset` for every world
+
+    @property
+    def world_tag(self) -> str:
+        "The hard-footage options as a folder-name part: '' for the plain world, '-stop-follow' for a stop with followers."
+        return "".join(f"-{v}" if k == "speed_profile" else f"-{k}" if v is True else f"-{k}{v}" for k, v in self.world)
 
 PRESETS = {
     # this 2-core CPU: all of the study within about 75 minutes (see the measurements below)
@@ -79,10 +85,17 @@ PRESETS = {
     "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
                                    study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view",
                                           "final warm-up 100", "first-order warm-up 100")),
-    # the two claims the short budget reversed (2nd- vs 1st-order smoothness, ours vs SfMLearner) at four times its
-    # steps: 15 runs of 1200 steps, about 140 minutes two at a time on that machine (not yet run: see the README)
-    "synthetic-cpu-long": Preset(lr=1e-3, steps=1200, seeds=(0, 1, 2, 3, 4),
-                                 study=("final", "first-order", "sfmlearner smooth 0.005")),
+    # the smoothness claim (both regularisers warmed up) and ours vs SfMLearner at 10/3 the claims budget: 15 runs of
+    # 1000 steps, about 125 minutes two at a time on the 2 GHz 2-core machine of sessions 3-7 from nothing; the
+    # same --out as synthetic-cpu-claims continues those 300-step runs (same world, seeds and configs; `steps` may grow
+    # on a resume, see `train`) and then takes 7/10 of that
+    "synthetic-cpu-long": Preset(lr=1e-3, steps=1000, seeds=(0, 1, 2, 3, 4),
+                                 study=("final warm-up 100", "first-order warm-up 100", "sfmlearner smooth 0.005")),
+    # hard footage: every world (training, validation, held-out) slows to a standstill for a fifth of its frames and has
+    # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300) against the
+    # SfMLearner baseline and the constant depth, 3 seeds of 600 steps
+    "synthetic-cpu-hard": Preset(lr=1e-3, steps=600, seeds=(0, 1, 2), world=(("speed_profile", "stop"), ("follow", True)),
+                                 study=("final warm-up", "sfmlearner smooth 0.005")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
     # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps take about 17 minutes a run in fp32, two at a
@@ -153,14 +166,15 @@ def study_jobs(seeds=(0, 1, 2), names=None, every_seed: bool = False) -> list:
 
 # %% ../nbs/13_ablation.ipynb #f2c1a265
 def make_benchmark(out, preset: Preset, world_seed: int = 0, workers: int | None = 1, progress: bool = True) -> tuple:
-    """Render the training and held-out synthetic worlds under `out` (with moving cars) and build their five-point
-    caches; resumable. Returns (train root, test root)."""
+    """Render the training and held-out synthetic worlds under `out` (with moving cars; with `preset.world`, hard
+    footage, in folders named after it) and build their five-point caches; resumable. Returns (train root, test root)."""
     out = Path(out)
     roots = []
     for kind, n_seq, n_fr, seed in (("train", preset.train_sequences, preset.train_frames, world_seed),
                                     ("test", preset.test_sequences, preset.test_frames, world_seed + 1000)):
-        root = out / f"world-{world_seed}-{kind}"
-        make_synthetic_dataset(root, n_sequences=n_seq, n_frames=n_fr, size=tuple(preset.size), seed=seed, progress=progress)
+        root = out / f"world-{world_seed}{preset.world_tag}-{kind}"
+        make_synthetic_dataset(root, n_sequences=n_seq, n_frames=n_fr, size=tuple(preset.size), seed=seed, progress=progress,
+                               **dict(preset.world))
         for seq in KittiOdometry(root).sequences:
             if not seq.cache_path(tuple(preset.size)).is_file():
                 build_cache(seq, size=tuple(preset.size), workers=workers, progress=progress)
@@ -170,9 +184,9 @@ def make_benchmark(out, preset: Preset, world_seed: int = 0, workers: int | None
 def make_validation_world(out, preset: Preset, world_seed: int = 0, workers: int | None = 1, progress: bool = True) -> Path:
     """A third synthetic world (seed `world_seed` + 2000, one sequence of `preset.val_frames` frames) for validation
     during training: the curves in log.csv and the choice of best.pt never see the held-out world that tables report."""
-    root = Path(out) / f"world-{world_seed}-val"
+    root = Path(out) / f"world-{world_seed}{preset.world_tag}-val"
     make_synthetic_dataset(root, n_sequences=1, n_frames=preset.val_frames, size=tuple(preset.size), seed=world_seed + 2000,
-                           progress=progress)
+                           progress=progress, **dict(preset.world))
     return root
 
 def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> TrainConfig:
@@ -358,12 +372,15 @@ CLAIMS = [
     # beyond the paper: does the reversal of the smoothness claim come from final's slow start?
     ("second-order beats first-order, both warmed up", "final warm-up 100", "first-order warm-up 100",
      "the smoothness order, with lambda_smooth and lambda_depth ramped up over the first 100 steps"),
+    ("ours, warmed up, beats SfMLearner", "final warm-up 100", "sfmlearner smooth 0.005",
+     "the whole method, ours with its regularisers ramped up over the first 100 steps"),
 ]
 
-def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: float = 0.95) -> "pd.DataFrame":
+def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: float = 0.95, skip_empty: bool = False) -> "pd.DataFrame":
     """Per claim of `claims` (default `CLAIMS`): the seeds both entries have, the paired differences A - B of `measure`
     (lower is better), their mean, std (ddof 1), the `level` t-interval and the verdict (holds / reversed /
-    undecided), and the paper's difference where Table 3 has both rows. `rows`: results.csv rows (name, seed, measure)."""
+    undecided), and the paper's difference where Table 3 has both rows. `rows`: results.csv rows (name, seed, measure).
+    `skip_empty`: leave out the claims whose two entries share no seed (a study that trained only some entries)."""
     import pandas as pd
     df = pd.DataFrame(rows)
     out = []
@@ -381,8 +398,9 @@ def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: floa
         r["verdict"] = ("holds" if r["hi"] < 0 else "reversed" if r["lo"] > 0 else "undecided") if len(d) > 1 else "undecided"
         pa, pb = PAPER_TABLE3.get(a), PAPER_TABLE3.get("sfmlearner" if b.startswith("sfmlearner") else b)
         r["paper_diff"] = pa[0] - pb[0] if (pa and pb and measure == "depth_abs_rel") else float("nan")
-        out.append(r)
-    return pd.DataFrame(out)
+        if len(d) or not skip_empty: out.append(r)
+    return pd.DataFrame(out, columns=None if out else ["claim", "A", "B", "differs", "measure", "pairs", "seeds", "diffs", "mean", "std",
+                                                       "lo", "hi", "verdict", "paper_diff"])
 
 def claims_markdown(claims, note: str = "") -> str:
     "The verdict table of `paired_claims` as Markdown."
@@ -761,7 +779,8 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         import pandas as pd
         df = pd.DataFrame(rows)
         summary = summarize_runs(rows)
-        budget = (f"synthetic world {world_seed} ({p.train_sequences}x{p.train_frames} training frames, {p.test_sequences}x"
+        hard = f" with {', '.join(f'{k}={v}' for k, v in p.world)}" if p.world else ""
+        budget = (f"synthetic world {world_seed}{hard} ({p.train_sequences}x{p.train_frames} training frames, {p.test_sequences}x"
                   f"{p.test_frames} held out, {p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}")
         md = ablation_markdown(summary, "synthetic-cpu", command or f"epipolar-sfm ablation --preset synthetic-cpu", budget)
         with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
@@ -773,7 +792,7 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
         # the paper's claims, paired by seed, and the learning curves on the validation world
-        claims = paired_claims(rows)
+        claims = paired_claims(rows, skip_empty=True)      # the claims whose two entries this study trained
         with atomic_path(out / "claims.csv", suffix=".csv") as tmp: claims.to_csv(tmp, index=False)
         folders = {}
         for j, c in zip(jobs, cfgs): folders.setdefault(j.name, []).append(c.out)

@@ -34,11 +34,11 @@ __all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3'
            'FIVEPOINT_MAX_WIDTH', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size', 'KittiOdometry',
            'split_lines', 'raw_training_frames', 'KittiRaw', 'SfMLearnerFolder', 'intrinsics_matrix', 'read_K_file',
            'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K', 'flip_E',
-           'flip_T', 'augment_snippet', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan',
-           'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to', 'frame_store_dir', 'write_frame_store',
-           'open_frame_store', 'snippet_offsets', 'depth_partner', 'cache_candidates', 'SnippetDataset',
-           'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt', 'detect_layout',
-           'open_dataset', 'write_resized', 'cli_prepare']
+           'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan',
+           'stored_plan', 'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to', 'frame_store_dir',
+           'write_frame_store', 'open_frame_store', 'snippet_offsets', 'depth_partner', 'cache_candidates',
+           'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt',
+           'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -387,6 +387,30 @@ def augment_snippet(frames: list, K: np.ndarray, size: tuple, rng, E=None, T=Non
         if T is not None: T = S4 @ T @ S4
     return out, K, E, T, ex
 
+# %% ../nbs/06_data.ipynb #c34ec39f
+def _luma(x: np.ndarray) -> np.ndarray: return x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+
+def color_jitter(frames: list, rng, brightness: float = 0.2, contrast: float = 0.2, saturation: float = 0.2,
+                 hue: float = 0.1) -> list:
+    """One random colour change applied to every frame of a snippet (uint8 RGB in, uint8 RGB out): brightness,
+    contrast and saturation factors ~ U(1 - x, 1 + x), then a hue turn ~ U(-hue, hue) (in turns), each step clipped
+    to [0, 1]. The factors are drawn from `rng` in that order."""
+    b = rng.uniform(1 - brightness, 1 + brightness); c = rng.uniform(1 - contrast, 1 + contrast)
+    s = rng.uniform(1 - saturation, 1 + saturation); h = rng.uniform(-hue, hue)
+    out = []
+    for f in frames:
+        x = np.clip(f.astype(np.float32) / 255.0 * b, 0, 1)
+        m = float(_luma(x).mean())
+        x = np.clip(m + c * (x - m), 0, 1)
+        y = _luma(x)[..., None]
+        x = np.clip(y + s * (x - y), 0, 1)
+        if h != 0:
+            hsv = cv2.cvtColor(np.ascontiguousarray(x), cv2.COLOR_RGB2HSV)      # float32: H in degrees
+            hsv[..., 0] = np.mod(hsv[..., 0] + 360.0 * h, 360.0)
+            x = np.clip(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), 0, 1)
+        out.append(np.round(x * 255.0).astype(np.uint8))
+    return out
+
 # %% ../nbs/06_data.ipynb #31d6287c
 MOTION_VERSION = 1
 
@@ -617,14 +641,18 @@ class SnippetDataset(Dataset):
     (`plan_snippets`): a stride k > 1 where the camera moves slowly, and snippets of a standing camera left out
     (`.excluded`, `.strides`, `summary_line()`); None: every snippet at stride 1 (what evaluation uses).
     Frames come from the resized store that `prepare` writes (`write_frame_store`) when there is one (`store`).
+    `color_prob` (with `augment`): the probability of a `color_jitter` of the snippet, returned as `tgt_in` and
+    `srcs_in` (the networks' inputs) beside the unchanged `tgt` and `srcs` (the loss's); 0: no such keys.
     A frame that cannot be read makes its sample None with a warning; `collate_snippets` drops it."""
     def __init__(self, sequences, n_frames: int = 3, size=(128, 416), targets: dict | None = None,
                  cache="auto", cache_size="auto", augment: bool = False, scale_range=(1.0, 1.15), flip_prob: float = 0.5,
-                 motion: MotionPlan | None | str = "auto", store: bool = True):
+                 motion: MotionPlan | None | str = "auto", store: bool = True, color_prob: float = 0.0):
         self.sequences = list(sequences.sequences if hasattr(sequences, "sequences") else sequences)
         if not self.sequences: raise ValueError("sequences: expected at least one Sequence")
         self.size, self.n_frames, self.offsets = tuple(size), n_frames, snippet_offsets(n_frames)
         self.augment, self.scale_range, self.flip_prob = augment, scale_range, flip_prob
+        if not 0.0 <= float(color_prob) <= 1.0: raise ValueError(f"color_prob: expected a probability in [0, 1], got {color_prob!r}")
+        self.color_prob = float(color_prob)
         if motion == "auto" and cache is None: motion = None
         if motion not in (None, "auto") and not isinstance(motion, MotionPlan):
             raise ValueError(f"motion: expected a MotionPlan, None or 'auto', got {motion!r}")
@@ -736,6 +764,10 @@ class SnippetDataset(Dataset):
         ims = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255)
         out = {"tgt": ims[0], "srcs": ims[1:], "K": torch.from_numpy(K).float(), "E": torch.from_numpy(E).float(),
                "E_ok": torch.from_numpy(ok), "index": n, "stride": k}
+        if self.augment and self.color_prob > 0:          # what the networks see; the loss compares tgt and srcs
+            jit = torch.from_numpy(np.stack(color_jitter(imgs, rng))).permute(0, 3, 1, 2).float().div_(255) \
+                if rng.random() < self.color_prob else ims
+            out["tgt_in"], out["srcs_in"] = jit[0], jit[1:]
         if T is not None: out["gt_T"] = torch.from_numpy(T).float()
         ex = iter(extras)
         if seq.depth is not None: out["gt_depth"] = torch.from_numpy(next(ex)).float()[None]

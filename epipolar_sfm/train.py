@@ -86,6 +86,7 @@ class TrainConfig:
     compile: bool = False              # torch.compile the networks (minutes of compilation first)
     device: str = "auto"               # auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps
     augment: bool = True               # random scale, crop and flip of the snippets (K and E follow)
+    color_aug: float = 0.0             # with augment: probability of a colour change of the networks' inputs (monodepth2: 0.5; the loss sees the frames unchanged)
     ckpt_every: int = 1000             # steps between checkpoints (also at the last step, and at every epoch's end unless val_every is set)
     keep_last: int = 3                 # step_N.pt files kept besides last.pt and best.pt
     log_every: int = 10                # steps between two log.csv rows
@@ -122,6 +123,8 @@ class TrainConfig:
         if self.time_limit_min is not None and not self.time_limit_min > 0:
             raise ValueError(f"TrainConfig.time_limit_min: expected minutes > 0 or None, got {self.time_limit_min!r}")
         if self.workers < 0: raise ValueError(f"TrainConfig.workers: expected >= 0, got {self.workers}")
+        if not (isinstance(self.color_aug, (int, float)) and 0 <= self.color_aug <= 1):
+            raise ValueError(f"TrainConfig.color_aug: expected a probability in [0, 1], got {self.color_aug!r}")
         self.variant_spec()                                 # unknown variant or override fields fail here
 
     def variant_spec(self) -> Variant:
@@ -407,7 +410,8 @@ def build_datasets(cfg: TrainConfig, verbose: bool = True) -> tuple:
     if not cfg.data: raise ValueError("data: expected a dataset folder (TrainConfig.data / --data)")
     ds = _open(cfg.data, cfg)
     targets = ds.targets(cfg.split) if isinstance(ds, KittiRaw) and cfg.split != "all" else None
-    train_ds = SnippetDataset(ds, n_frames=cfg.n_frames, size=cfg.size, targets=targets, augment=cfg.augment)
+    train_ds = SnippetDataset(ds, n_frames=cfg.n_frames, size=cfg.size, targets=targets, augment=cfg.augment,
+                              color_prob=cfg.color_aug)
     line = _left_out_line(train_ds)
     if verbose and line: print(line)
     if len(train_ds) < cfg.batch_size:
@@ -477,7 +481,7 @@ def train_step(model, batch: dict, opt, loss_cfg: LossConfig, lr: float, precisi
     params = [p for g in opt.param_groups for p in g["params"]]
     for g in opt.param_groups: g["lr"] = lr
     with _autocast(batch["tgt"].device, precision):
-        disps, poses = model(batch["tgt"], batch["srcs"])
+        disps, poses = model(batch.get("tgt_in", batch["tgt"]), batch.get("srcs_in", batch["srcs"]))   # colour-augmented inputs, if any
     loss, terms = total_loss(batch["tgt"], batch["srcs"], disps, poses.float(), batch["K"], batch["E"], batch["E_ok"], loss_cfg)
     if poison: loss = loss * float("nan")
     opt.zero_grad(set_to_none=True)
