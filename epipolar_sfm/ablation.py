@@ -36,9 +36,9 @@ from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint,
 __all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'CLAIMS', 'Preset', 'Job', 'study_jobs', 'make_benchmark',
            'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown',
            'betainc_reg', 't_cdf', 't_quantile', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
-           'flattened_table', 'learning_curves', 'depth_figure', 'real_source', 'make_real_benchmark',
-           'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real', 'run_ablation',
-           'cli_ablation']
+           'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source',
+           'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real',
+           'run_ablation', 'cli_ablation']
 
 # %% ../nbs/13_ablation.ipynb #f7e299fb
 @dataclass(frozen=True)
@@ -454,6 +454,24 @@ def flattened_table(curves) -> "pd.DataFrame":
         rows.append(dict(name=name, run=run, seed=g["seed"].iloc[0], last_step=int(g["step"].max()),
                          last_val_abs_rel=float(g.sort_values("step")["val_abs_rel"].iloc[-1]),
                          change_last_fifth=f["change"], flattened=f["flattened"]))
+    return pd.DataFrame(rows)
+
+def flattened_entries(curves, last: float = 0.2, tol: float = 0.02) -> "pd.DataFrame":
+    """Per study entry of a `curves_frame`: the same rule on its mean curve over seeds (the steps every run validated),
+    which a single run's validation noise cannot decide: runs, last step, the mean at the last step, its signed
+    relative change over the last `last` of the steps (negative: still falling) and flattened or not."""
+    import pandas as pd
+    rows = []
+    for name, g in curves.groupby("name", sort=False):
+        n = g["run"].nunique()
+        m = g.groupby("step")["val_abs_rel"].agg(["mean", "count"]).reset_index()
+        m = m[m["count"] == n]
+        f = flattened(m["step"], m["mean"], last=last, tol=tol)
+        ref = float(np.interp((1 - last) * m["step"].max(), m["step"], m["mean"])) if len(m) > 1 else float("nan")
+        rows.append(dict(name=name, runs=n, last_step=int(m["step"].max()) if len(m) else 0,
+                         mean_val_abs_rel=float(m["mean"].iloc[-1]) if len(m) else float("nan"),
+                         change_last_fifth=(float(m["mean"].iloc[-1]) - ref) / ref if len(m) > 1 else float("nan"),
+                         flattened=f["flattened"]))
     return pd.DataFrame(rows)
 
 def learning_curves(curves, path, dpi: int = 110) -> Path:
