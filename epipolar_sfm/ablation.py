@@ -403,7 +403,8 @@ def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: floa
                                                        "lo", "hi", "verdict", "paper_diff"])
 
 def claims_markdown(claims, note: str = "") -> str:
-    "The verdict table of `paired_claims` as Markdown."
+    "The verdict table of `paired_claims` as Markdown (a line saying so where no claim has both its entries)."
+    if len(claims) == 0: return "\n".join(([note, ""] if note else []) + ["No claim has both its entries in this study."]) + "\n"
     lines = ([note, ""] if note else []) + [
         "| claim | A − B | pairs (seeds) | mean A − B | std | 95% t-interval | verdict | paper's A − B (KITTI) |",
         "|---|---|---|---|---|---|---|---|"]
@@ -806,7 +807,8 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         atomic_write_text(out / "ablation_table.md", md)
         firsts = {}
         for j, c in zip(jobs, cfgs):
-            if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+", "final+ tau 0.05") and j.name not in firsts and not status.get(str(c.out)):
+            if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+", "final+ tau 0.05",
+                          "final warm-up", "final warm-up 100") and j.name not in firsts and not status.get(str(c.out)):
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
         # the paper's claims, paired by seed, and the learning curves on the validation world
