@@ -437,14 +437,15 @@ def curves_frame(runs: dict) -> "pd.DataFrame":
 
 def flattened(steps, values, last: float = 0.2, tol: float = 0.02) -> dict:
     """Whether a curve has flattened: the relative change of `values` over the last `last` of the steps, the value at
-    (1 - last) * final step interpolated, against `tol`. Returns {change, flattened} (NaN / False with < 2 points)."""
+    (1 - last) * final step interpolated, against `tol`. Returns {change (absolute), signed_change (negative: still
+    falling), flattened} (NaN / False with < 2 points)."""
     s, v = np.asarray(steps, float), np.asarray(values, float)
     ok = np.isfinite(v); s, v = s[ok], v[ok]
-    if len(s) < 2: return dict(change=float("nan"), flattened=False)
+    if len(s) < 2: return dict(change=float("nan"), signed_change=float("nan"), flattened=False)
     o = np.argsort(s); s, v = s[o], v[o]
     ref = float(np.interp((1 - last) * s[-1], s, v))
-    ch = abs(v[-1] - ref) / abs(ref) if ref else float("inf")
-    return dict(change=float(ch), flattened=bool(ch < tol))
+    signed = (v[-1] - ref) / abs(ref) if ref else float("inf")
+    return dict(change=float(abs(signed)), signed_change=float(signed), flattened=bool(abs(signed) < tol))
 
 def flattened_table(curves) -> "pd.DataFrame":
     "Per run of a `curves_frame`: last step, last validation Abs Rel, its change over the last fifth, flattened or not."
@@ -468,11 +469,9 @@ def flattened_entries(curves, last: float = 0.2, tol: float = 0.02) -> "pd.DataF
         m = g.groupby("step")["val_abs_rel"].agg(["mean", "count"]).reset_index()
         m = m[m["count"] == n]
         f = flattened(m["step"], m["mean"], last=last, tol=tol)
-        ref = float(np.interp((1 - last) * m["step"].max(), m["step"], m["mean"])) if len(m) > 1 else float("nan")
         rows.append(dict(name=name, runs=n, last_step=int(m["step"].max()) if len(m) else 0,
                          mean_val_abs_rel=float(m["mean"].iloc[-1]) if len(m) else float("nan"),
-                         change_last_fifth=(float(m["mean"].iloc[-1]) - ref) / ref if len(m) > 1 else float("nan"),
-                         flattened=f["flattened"]))
+                         change_last_fifth=f["signed_change"], flattened=f["flattened"]))
     return pd.DataFrame(rows)
 
 def learning_curves(curves, path, dpi: int = 110) -> Path:
