@@ -130,6 +130,13 @@ STUDY = [
     # the smoothness claim with both regularisers warmed up over the first third of a 300-step run
     ("final warm-up 100", "final", {"reg_warmup_steps": 100}, "first"),
     ("first-order warm-up 100", "first-order", {"reg_warmup_steps": 100}, "first"),
+    # the five-point pose prior (`losses.pose_prior_loss`, beyond the paper) on top of the warm-up, with and without the
+    # auto-mask: for footage whose cars drive with the camera, where the photometric loss alone learns no motion
+    ("final warm-up prior", "final", {"reg_warmup_steps": 300, "lambda_pose_prior": 1.0}, "first"),
+    ("final+ warm-up prior", "final+", {"reg_warmup_steps": 300, "lambda_pose_prior": 1.0}, "first"),
+    # the still mask (`LossConfig.still_threshold`): pixels that the frames leave unchanged are left out, whatever the pose
+    ("final warm-up still", "final", {"reg_warmup_steps": 300, "still_threshold": 0.02}, "first"),
+    ("final warm-up still prior", "final", {"reg_warmup_steps": 300, "still_threshold": 0.02, "lambda_pose_prior": 1.0}, "first"),
     # the epipolar weight study (beyond the paper): the algebraic residual at larger scales, and the Sampson distance
     ("final epi x10", "final", {"epipolar_scale": 10.0}, "all"),
     ("final epi x100", "final", {"epipolar_scale": 100.0}, "all"),

@@ -641,6 +641,8 @@ class SnippetDataset(Dataset):
     (`plan_snippets`): a stride k > 1 where the camera moves slowly, and snippets of a standing camera left out
     (`.excluded`, `.strides`, `summary_line()`); None: every snippet at stride 1 (what evaluation uses).
     Frames come from the resized store that `prepare` writes (`write_frame_store`) when there is one (`store`).
+    Besides E and E_ok, `prior_T` `(S, 4, 4)` is the five-point T_{t->s} of each pair (unit translation, identity
+    where E_ok is False; the pose prior of `losses.pose_prior_loss`), flipped with the snippet like E.
     `color_prob` (with `augment`): the probability of a `color_jitter` of the snippet, returned as `tgt_in` and
     `srcs_in` (the networks' inputs) beside the unchanged `tgt` and `srcs` (the loss's); 0: no such keys.
     A frame that cannot be read makes its sample None with a warning; `collate_snippets` drops it."""
@@ -715,16 +717,18 @@ class SnippetDataset(Dataset):
         raise ValueError(f"{problems[0]}; {_cache_hint(seq, self.size)}")
 
     def _entries(self, i, t, k=1):
+        "E `(S, 3, 3)`, E_ok `(S,)` and the five-point T_{t->s} `(S, 4, 4)` (unit translation; identity where not ok)."
         c, seq = self.caches[i], self.sequences[i]
         E, ok = np.zeros((len(self.offsets), 3, 3)), np.zeros(len(self.offsets), bool)
+        T = np.tile(np.eye(4), (len(self.offsets), 1, 1))
         for j, o in enumerate(self.offsets):
             if (t, t + o * k) not in c:
                 raise ValueError(f"{c.path}: pair (target {t}, source {t + o * k}) of sequence {seq.name} is missing "
                                  f"(prepared for another training size or motion plan?); {_cache_hint(seq, self.size)}")
             r = c[(t, t + o * k)]
             ok[j] = r.ok
-            if r.ok: E[j] = r.E
-        return E, ok
+            if r.ok: E[j], T[j, :3, :3], T[j, :3, 3] = r.E, r.R, r.t
+        return E, ok, T
 
     def __len__(self): return len(self.items)
 
@@ -755,15 +759,17 @@ class SnippetDataset(Dataset):
             return None
         if extras and imgs[0].shape[:2] != extras[0].shape[:2]:    # ground truth at the original size: frames too
             extras = [cv2.resize(e, imgs[0].shape[1::-1], interpolation=cv2.INTER_NEAREST) for e in extras]
-        E, ok = self._entries(i, t, k) if self.caches is not None else (np.zeros((len(self.offsets), 3, 3)), np.zeros(len(self.offsets), bool))
-        T = None
-        if seq.poses is not None: T = np.stack([np.linalg.inv(seq.poses[j]) @ seq.poses[t] for j in idx[1:]])
+        S = len(self.offsets)
+        E, ok, T_fp = self._entries(i, t, k) if self.caches is not None else (np.zeros((S, 3, 3)), np.zeros(S, bool), np.tile(np.eye(4), (S, 1, 1)))
+        T = T_fp                                              # the five-point poses, then the true ones if any
+        if seq.poses is not None: T = np.concatenate([T_fp, np.stack([np.linalg.inv(seq.poses[j]) @ seq.poses[t] for j in idx[1:]])])
         rng = np.random.default_rng(int(torch.randint(0, 2 ** 62, ()).item()))   # follows torch's (per-worker) seed
         imgs, K, E, T, extras = augment_snippet(imgs, K0, self.size, rng, E=E, T=T, extras=extras,
                                                 scale_range=self.scale_range, flip_prob=self.flip_prob, augment=self.augment)
+        T_fp, T = T[:S], (T[S:] if seq.poses is not None else None)
         ims = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255)
         out = {"tgt": ims[0], "srcs": ims[1:], "K": torch.from_numpy(K).float(), "E": torch.from_numpy(E).float(),
-               "E_ok": torch.from_numpy(ok), "index": n, "stride": k}
+               "E_ok": torch.from_numpy(ok), "prior_T": torch.from_numpy(T_fp).float(), "index": n, "stride": k}
         if self.augment and self.color_prob > 0:          # what the networks see; the loss compares tgt and srcs
             jit = torch.from_numpy(np.stack(color_jitter(imgs, rng))).permute(0, 3, 1, 2).float().div_(255) \
                 if rng.random() < self.color_prob else ims

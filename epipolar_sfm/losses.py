@@ -18,7 +18,7 @@ from .epipolar import epipolar_residual_coords, epipolar_weight, sampson_distanc
 
 # %% auto #0
 __all__ = ['SMOOTHNESS_ORDERS', 'LOSS_VARIANTS', 'photometric_loss', 'ssim', 'ssim_loss', 'smoothness_loss',
-           'depth_consistency_loss', 'LossConfig', 'loss_variant', 'disp_to_depth', 'total_loss']
+           'depth_consistency_loss', 'LossConfig', 'loss_variant', 'disp_to_depth', 'total_loss', 'pose_prior_loss']
 
 # %% ../nbs/03_losses.ipynb #618be456
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -172,7 +172,10 @@ class LossConfig:
     min_reprojection: bool = False      # monodepth2: per pixel, the smaller error over the sources (SSIM + weighted L1)
     automask: bool = False              # monodepth2: drop pixels that the unwarped source already explains better
     automask_threshold: float | None = None  # mask only where the unwarped error is also below this (None: monodepth2)
+    still_threshold: float | None = None  # leave out pixels that the unwarped source matches within this (mean L1; None: off)
     reg_warmup_steps: int = 0           # lambda_smooth and lambda_depth ramp linearly from 0 over these training steps (0: off)
+    lambda_pose_prior: float = 0.0      # weight of the five-point pose prior (beyond the paper; 0: off), see `pose_prior_loss`
+    pose_prior_steps: int = 0           # the prior's weight falls linearly to 0 over these training steps (0: it stays)
 
     def __post_init__(self):
         choices = dict(epipolar_residual=("algebraic", "sampson"), smoothness=SMOOTHNESS_ORDERS,
@@ -180,7 +183,7 @@ class LossConfig:
         for k, allowed in choices.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"LossConfig.{k}: expected one of {allowed}, got {getattr(self, k)!r}")
-        for k in ("epipolar_scale", "lambda_smooth", "lambda_ssim", "lambda_depth"):
+        for k in ("epipolar_scale", "lambda_smooth", "lambda_ssim", "lambda_depth", "lambda_pose_prior"):
             if not getattr(self, k) >= 0: raise ValueError(f"LossConfig.{k}: expected >= 0, got {getattr(self, k)}")
         if not self.epipolar_max_weight >= 1: raise ValueError(f"LossConfig.epipolar_max_weight: expected >= 1, got {self.epipolar_max_weight}")
         if not self.min_disp > 0: raise ValueError(f"LossConfig.min_disp: expected > 0, got {self.min_disp}")
@@ -189,18 +192,25 @@ class LossConfig:
             raise ValueError("LossConfig.automask: needs min_reprojection=True (the mask compares per-pixel minima)")
         if self.automask_threshold is not None and not (self.automask and self.automask_threshold > 0):
             raise ValueError(f"LossConfig.automask_threshold: needs automask=True and a value > 0, got {self.automask_threshold!r}")
+        if self.still_threshold is not None and not self.still_threshold > 0:
+            raise ValueError(f"LossConfig.still_threshold: expected a value > 0 or None, got {self.still_threshold!r}")
         if not (isinstance(self.n_scales, int) and self.n_scales >= 1):
             raise ValueError(f"LossConfig.n_scales: expected an int >= 1, got {self.n_scales!r}")
-        if not (isinstance(self.reg_warmup_steps, int) and self.reg_warmup_steps >= 0):
-            raise ValueError(f"LossConfig.reg_warmup_steps: expected an int >= 0, got {self.reg_warmup_steps!r}")
+        for k in ("reg_warmup_steps", "pose_prior_steps"):
+            if not (isinstance(getattr(self, k), int) and getattr(self, k) >= 0):
+                raise ValueError(f"LossConfig.{k}: expected an int >= 0, got {getattr(self, k)!r}")
 
     def at_step(self, step: int) -> "LossConfig":
         """The objective at training step `step` (0-based): with `reg_warmup_steps` N, lambda_smooth and lambda_depth
-        times min(1, (step + 1) / N); the config itself once the warm-up is over (or without one)."""
-        n = self.reg_warmup_steps
-        if n <= 0 or step + 1 >= n: return self
-        f = (step + 1) / n
-        return self.replace(lambda_smooth=self.lambda_smooth * f, lambda_depth=self.lambda_depth * f)
+        times min(1, (step + 1) / N); with `pose_prior_steps` M, lambda_pose_prior times max(0, 1 - step / M); the
+        config itself where neither schedule changes a weight."""
+        ch, n, m = {}, self.reg_warmup_steps, self.pose_prior_steps
+        if n > 0 and step + 1 < n:
+            f = (step + 1) / n
+            ch.update(lambda_smooth=self.lambda_smooth * f, lambda_depth=self.lambda_depth * f)
+        if m > 0 and self.lambda_pose_prior > 0:
+            ch.update(lambda_pose_prior=self.lambda_pose_prior * max(0.0, 1.0 - step / m))
+        return self.replace(**ch) if ch else self
 
     def replace(self, **changes) -> "LossConfig":
         "A copy with some fields changed."
@@ -281,6 +291,8 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
     warped = sample(cat(srcs), uv, padding="border").reshape(G, B, C, h, w_)   # border: SSIM windows at the
     # edge of the valid region see replicated values, not zeros (invalid pixels themselves are masked out)
     err = (tgt[None] - warped).abs().mean(2).reshape(G * B, 1, h, w_)     # target broadcast, not copied
+    if cfg.still_threshold is not None:   # pixels the frames leave unchanged (a car that drives with the camera): out
+        valid = valid & ((tgt[None] - torch.stack(srcs)).abs().mean(2).reshape(G * B, 1, h, w_) >= cfg.still_threshold)
     m = valid.to(err.dtype)
     # mean over the valid pixels of each image, then over the batch (every image weighs the same, and a batch
     # split across DDP ranks averages to the same loss), summed over the pairs
@@ -324,7 +336,7 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
 
 def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: torch.Tensor,
                E: torch.Tensor | None = None, E_ok: torch.Tensor | None = None,
-               cfg: LossConfig | None = None):
+               cfg: LossConfig | None = None, prior_T: torch.Tensor | None = None):
     """The training objective (paper eq. 8) and its separate terms; see the interface above.
 
     Returns `(total, terms)`: scalar tensor with gradient, dict of detached scalars."""
@@ -355,6 +367,11 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
         if E_ok is not None:
             check_tensor(E_ok, "E_ok", (B, S))
             E_ok = E_ok.bool()
+    if cfg.lambda_pose_prior > 0 and prior_T is None:
+        raise ValueError("prior_T: required (B, S, 4, 4), the five-point poses, when cfg.lambda_pose_prior > 0")
+    if prior_T is not None:
+        check_tensor(prior_T, "prior_T", (B, S, 4, 4), finite=False)
+        if E_ok is not None: check_tensor(E_ok, "E_ok", (B, S))
 
     with torch.autocast(target.device.type, enabled=False):
         f32 = lambda x: x.float()
@@ -399,5 +416,31 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
                      epi_weight=w_sum / w_cnt.clamp(min=1) if cfg.epipolar else target.new_ones(()),
                      epi_share=E_ok.float().mean() if (cfg.epipolar and E_ok is not None) else target.new_ones(()),
                      valid=v_sum / max(n_pairs, 1))
+        if prior_T is not None:                              # beyond the paper: the five-point pose prior (logged)
+            prior = pose_prior_loss(poses, prior_T.float(), None if E_ok is None else E_ok.bool())
+            if cfg.lambda_pose_prior > 0:
+                total = total + cfg.lambda_pose_prior * prior
+                terms.update(total=total)
+            terms.update(pose_prior=prior)
         terms = {k: v.detach() for k, v in terms.items()}
     return total, terms
+
+# %% ../nbs/03_losses.ipynb #08a561a4
+def pose_prior_loss(T: torch.Tensor, prior_T: torch.Tensor, ok: torch.Tensor | None = None, eps: float = 1e-4) -> torch.Tensor:
+    """Mean over the pairs (those where `ok`) of 2(1 - cos theta) + 2(1 - cos phi): theta the angle between the rotations
+    of `T` and `prior_T`, phi the angle between their translations (the length of `T`'s ignored, at least `eps`).
+    `T`, `prior_T` `(B, S, 4, 4)` (T_{t->s}); `ok` `(B, S)` bool (None: every pair). 0 when no pair is ok; pairs
+    that are not ok may hold NaN."""
+    dims = {}
+    check_tensor(T, "T", ("B", "S", 4, 4), dims)
+    check_tensor(prior_T, "prior_T", ("B", "S", 4, 4), dims, finite=False)
+    if ok is None: ok = torch.isfinite(prior_T).all(-1).all(-1)
+    else: check_tensor(ok, "ok", ("B", "S"), dims); ok = ok.bool()
+    eye = torch.eye(4, dtype=T.dtype, device=T.device)
+    P = torch.where(ok[..., None, None], prior_T.to(T.dtype), eye)        # no NaN reaches the gradient
+    R, t, Rp, tp = T[..., :3, :3], T[..., :3, 3], P[..., :3, :3], P[..., :3, 3]
+    rot = 3 - (R * Rp).sum((-2, -1))                                      # tr(R^T Rp) = 1 + 2 cos theta
+    tp = tp / tp.norm(dim=-1, keepdim=True).clamp(min=eps)
+    dirn = 2 - 2 * (t * tp).sum(-1) / t.norm(dim=-1).clamp(min=eps)
+    e = torch.where(ok, rot + dirn, torch.zeros_like(rot))
+    return e.sum() / ok.sum().clamp(min=1).to(e.dtype)

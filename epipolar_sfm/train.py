@@ -482,7 +482,8 @@ def train_step(model, batch: dict, opt, loss_cfg: LossConfig, lr: float, precisi
     for g in opt.param_groups: g["lr"] = lr
     with _autocast(batch["tgt"].device, precision):
         disps, poses = model(batch.get("tgt_in", batch["tgt"]), batch.get("srcs_in", batch["srcs"]))   # colour-augmented inputs, if any
-    loss, terms = total_loss(batch["tgt"], batch["srcs"], disps, poses.float(), batch["K"], batch["E"], batch["E_ok"], loss_cfg)
+    loss, terms = total_loss(batch["tgt"], batch["srcs"], disps, poses.float(), batch["K"], batch["E"], batch["E_ok"], loss_cfg,
+                             prior_T=batch.get("prior_T"))
     if poison: loss = loss * float("nan")
     opt.zero_grad(set_to_none=True)
     (scaler.scale(loss) if scaler is not None else loss).backward()
@@ -575,7 +576,7 @@ def validate(nets: Nets, val_ds, cfg: TrainConfig, device, precision: str, batch
 
 # %% ../nbs/07_train.ipynb #83b617d5
 LOG_FIELDS = ["kind", "step", "epoch", "elapsed_s", "lr", "total", "photo", "ssim", "smooth", "depth", "epi_weight", "epi_share",
-              "valid", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo",
+              "valid", "pose_prior", "snippets_per_s", "val_abs_rel", "val_rmse", "val_a1", "val_abs_rel_const", "val_photo",
               "val_abs_rel_moving", "message"]
 
 class RunLog:
