@@ -95,14 +95,15 @@ PRESETS = {
     # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300) against the
     # SfMLearner baseline and the constant depth, 3 seeds of 600 steps
     "synthetic-cpu-hard": Preset(lr=1e-3, steps=600, seeds=(0, 1, 2), world=(("speed_profile", "stop"), ("follow", True)),
-                                 study=("final warm-up", "sfmlearner smooth 0.005")),
+                                 study=("final warm-up", "sfmlearner smooth 0.005", "final warm-up still")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
     # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps take about 17 minutes a run in fp32, two at a
     # time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
-                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up"),
-                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final warm-up"),
+                           test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up",
+                                                           "final warm-up still"),
+                           pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final warm-up", "final warm-up still"),
                            pose_steps=500),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
@@ -274,10 +275,12 @@ def evaluate_run(run, test_root, preset: Preset) -> dict:
     row.update(pose_ate=pooled("ate"), pose_rmse=pooled("rmse"), pose_atde=pooled("atde"))
     fp = [s["five_point"]["atde"]["mean"] for s in seqs if s.get("five_point")]
     row["fivepoint_atde"] = float(np.mean(fp)) if fp else float("nan")
+    same = [s["five_point"]["model_atde"]["mean"] for s in seqs if (s.get("five_point") or {}).get("model_atde")]
+    row["pose_atde_fp_pairs"] = float(np.mean(same)) if same else float("nan")   # the network on the five-point pairs
     return row
 
 SUMMARY_COLUMNS = ["depth_abs_rel", "depth_sq_rel", "depth_rmse", "depth_rmse_log", "depth_a1", "moving_abs_rel",
-                   "low_texture_abs_rel", "pose_ate", "pose_atde"]
+                   "low_texture_abs_rel", "pose_ate", "pose_atde", "pose_atde_fp_pairs"]
 
 def summarize_runs(rows: list, extra=()) -> "pd.DataFrame":
     "One row per study entry: mean and std over seeds of each metric, and the number of seeds."
@@ -310,21 +313,28 @@ def _pm(m, s, digits=3):
     return f"{m:.{digits}f}" if s is None or math.isnan(s) else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 def ablation_markdown(summary, preset_name: str, command: str, budget: str) -> str:
-    "The ablation table (measured rows, mean ± std over seeds, beside the paper's reported Abs Rel)."
+    """The ablation table (measured rows, mean ± std over seeds, beside the paper's reported Abs Rel). Results that
+    have the network's ATDE on the five-point pairs (`pose_atde_fp_pairs`, session 8 on) get that column too."""
+    same = "pose_atde_fp_pairs" in summary and bool(summary["pose_atde_fp_pairs"].notna().any())
+    extra_h, extra_s = (" ATDE, five-point's pairs |", "---|") if same else ("", "")
     lines = [f"Measured: {budget}; command: `{command}`. Mean ± std over the seeds; depth after per-image median scaling "
-             "on the held-out world; ATE = SfMLearner's snippet protocol (m, 3 frames); ATDE in rad.", "",
-             "| run | seeds | Abs Rel | Sq Rel | RMSE | δ<1.25 | Abs Rel moving | Abs Rel low texture | ATE | ATDE | paper Abs Rel (KITTI) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "on the held-out world; ATE = SfMLearner's snippet protocol (m, 3 frames); ATDE in rad"
+             + (" (over all pairs; five-point's over the pairs it estimates, where the next column scores the network too)" if same else "")
+             + ".", "",
+             f"| run | seeds | Abs Rel | Sq Rel | RMSE | δ<1.25 | Abs Rel moving | Abs Rel low texture | ATE | ATDE |{extra_h} paper Abs Rel (KITTI) |",
+             f"|---|---|---|---|---|---|---|---|---|---|{extra_s}---|"]
     for _, r in summary.iterrows():
         g = lambda c, d=3: _pm(r.get(c), r.get(c + "_std"), d)
         paper = PAPER_TABLE3.get(r["name"], PAPER_TABLE3.get(r["variant"]) if r["name"].startswith("sfmlearner") else None)
         lines.append(f"| {r['name']} | {r['seeds']} | {g('depth_abs_rel')} | {g('depth_sq_rel')} | {g('depth_rmse', 2)} | "
                      f"{g('depth_a1')} | {g('moving_abs_rel')} | {g('low_texture_abs_rel')} | {g('pose_ate', 4)} | "
-                     f"{g('pose_atde', 4)} | {'' if paper is None else paper[0]} |")
+                     f"{g('pose_atde', 4)} |" + (f" {g('pose_atde_fp_pairs', 4)} |" if same else "")
+                     + f" {'' if paper is None else paper[0]} |")
     c = summary.iloc[0]
-    lines.append(f"| constant depth | | {_pm(c.get('const_abs_rel'), None)} | | | | | | | | |")
+    lines.append(f"| constant depth | | {_pm(c.get('const_abs_rel'), None)} | | | | | | | |" + (" |" if same else "") + " |")
     if "fivepoint_atde" in summary and not math.isnan(c.get("fivepoint_atde", float("nan"))):
-        lines.append(f"| five-point (SIFT + Nistér) | | | | | | | | | {_pm(c['fivepoint_atde'], None, 4)} | |")
+        fpv = _pm(c['fivepoint_atde'], None, 4)
+        lines.append(f"| five-point (SIFT + Nistér) | | | | | | | | | {fpv} |" + (f" {fpv} |" if same else "") + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -814,7 +824,7 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         firsts = {}
         for j, c in zip(jobs, cfgs):
             if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+", "final+ tau 0.05",
-                          "final warm-up", "final warm-up 100") and j.name not in firsts and not status.get(str(c.out)):
+                          "final warm-up", "final warm-up 100", "final warm-up still") and j.name not in firsts and not status.get(str(c.out)):
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
         # the paper's claims, paired by seed, and the learning curves on the validation world

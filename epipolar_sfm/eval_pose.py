@@ -23,8 +23,8 @@ __all__ = ['KITTI_LENGTHS', 'align_snippet', 'snippet_ate', 'snippet_rmse', 'sni
            'gt_snippets', 'snippet_errors', 'summarize', 'pose_errors', 'fivepoint_snippets', 'find_fivepoint_cache',
            'consecutive_from_snippets', 'trajectory_from_snippets', 'snippets_from_trajectory', 'umeyama',
            'align_trajectory', 'kitti_odometry_errors', 'rotation_to_quaternion', 'read_times', 'write_tum',
-           'export_trajectory', 'predict_snippets', 'evaluate_pose', 'format_pose_table', 'cli_eval_pose',
-           'translation_direction_error', 'rotation_error']
+           'export_trajectory', 'predict_snippets', 'atde_on_pairs', 'evaluate_pose', 'format_pose_table',
+           'cli_eval_pose', 'translation_direction_error', 'rotation_error']
 
 # %% ../nbs/09_eval_pose.ipynb #2e95fe00
 _all_ = ["translation_direction_error", "rotation_error"]      # re-exported from geometry
@@ -316,6 +316,14 @@ def predict_snippets(model, seq: Sequence, progress: bool = False) -> dict:
 
 def _seq_name(seq: Sequence) -> str: return Path(seq.root).name
 
+def atde_on_pairs(gt_poses, pred_snippets: dict, ref_snippets: dict) -> dict:
+    """The ATDE (`summarize` dict over snippets) of `pred_snippets` on the pairs where `ref_snippets` (e.g.
+    `fivepoint_snippets`) has a finite pose. The five-point baseline declines pairs that barely move, where any
+    direction is noise; a network and the baseline compare only on the pairs both have."""
+    common = {t: np.where(np.isfinite(ref_snippets[t]).all((-1, -2))[:, None, None], P, np.nan)
+              for t, P in pred_snippets.items() if t in ref_snippets and np.shape(ref_snippets[t]) == np.shape(P)}
+    return pose_errors(gt_poses, common)["atde"] if common else summarize([])
+
 def evaluate_pose(ckpt_or_model, odometry_root, sequences=("09", "10"), n_frames: int = 3, fivepoint="auto",
                   camera: str | None = None, write_trajectories: bool = True, device="auto", cache: bool = True,
                   force: bool = False, out_dir=None, progress: bool = False) -> dict:
@@ -331,7 +339,7 @@ def evaluate_pose(ckpt_or_model, odometry_root, sequences=("09", "10"), n_frames
     model = load_model(ckpt_or_model, device)
     settings = dict(data=str(root.resolve()), sequences=[_seq_name(s) for s in ds.sequences], n_frames=int(n_frames),
                     cameras=[s.camera for s in ds.sequences], fivepoint={k: (str(v) if v else None) for k, v in fps.items()},
-                    net_frames=int(model.n_frames))
+                    net_frames=int(model.n_frames), pairs=2)     # 2: with the network's ATDE on the five-point pairs
     where = eval_path("pose", model, settings, out_dir)
     traj_dir = (where.parent / (where.stem + "_trajectories")) if (where is not None and write_trajectories) else None
 
@@ -350,8 +358,10 @@ def evaluate_pose(ckpt_or_model, odometry_root, sequences=("09", "10"), n_frames
                 c = load_essential_cache(fps[name])
                 if len(c.frames) != N:
                     raise ValueError(f"{fps[name]}: five-point cache of {len(c.frames)} frames for sequence {name} of {N}")
-                f = pose_errors(s.poses, fivepoint_snippets(c, 3))          # its pairs are (t, t +- 1)
-                r["five_point"] = dict(atde=f["atde"], n_pairs_failed=f["n_dir_failed"], n_frames=3, cache=str(fps[name]),
+                fs = fivepoint_snippets(c, 3)                              # its pairs are (t, t +- 1)
+                f = pose_errors(s.poses, fs)
+                same = atde_on_pairs(s.poses, preds, fs) if model.n_frames == 3 else None   # the network on those pairs
+                r["five_point"] = dict(atde=f["atde"], model_atde=same, n_pairs_failed=f["n_dir_failed"], n_frames=3, cache=str(fps[name]),
                                        size=None if c.size is None else list(c.size))
             traj = trajectory_from_snippets(preds, N, s.poses, scale="snippet")
             raw = trajectory_from_snippets(preds, N, s.poses, scale=None)

@@ -101,6 +101,9 @@ def test_evaluate_depth_and_pose_of_a_checkpoint(tiny_run):
     assert s["n_snippets"] == 6 and np.isfinite(s["ate"]["mean"]) and np.isfinite(s["atde"]["mean"])
     assert s["five_point"] is not None and s["five_point"]["atde"]["n"] == 6   # the 208x64 cache next to the sequence
     assert s["five_point"]["atde"]["mean"] < 0.2
+    # the network on the five-point pairs: every pair has one here, so it is the network's ATDE over all pairs
+    assert s["five_point"]["n_pairs_failed"] == 0
+    assert abs(s["five_point"]["model_atde"]["mean"] - s["atde"]["mean"]) < 1e-12
 
 
 def test_cli_writes_json_and_reads_it_back(tiny_run, monkeypatch, capsys):
