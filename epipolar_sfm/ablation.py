@@ -92,8 +92,8 @@ PRESETS = {
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1000, seeds=(0, 1, 2, 3, 4),
                                  study=("final warm-up 100", "first-order warm-up 100", "sfmlearner smooth 0.005")),
     # hard footage: every world (training, validation, held-out) slows to a standstill for a fifth of its frames and has
-    # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300) against the
-    # SfMLearner baseline and the constant depth, 3 seeds of 600 steps
+    # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300), the same with
+    # the still mask, the SfMLearner baseline and the constant depth, 3 seeds of 600 steps
     "synthetic-cpu-hard": Preset(lr=1e-3, steps=600, seeds=(0, 1, 2), world=(("speed_profile", "stop"), ("follow", True)),
                                  study=("final warm-up", "sfmlearner smooth 0.005", "final warm-up still")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
@@ -132,7 +132,7 @@ STUDY = [
     ("final warm-up 100", "final", {"reg_warmup_steps": 100}, "first"),
     ("first-order warm-up 100", "first-order", {"reg_warmup_steps": 100}, "first"),
     # the five-point pose prior (`losses.pose_prior_loss`, beyond the paper) on top of the warm-up, with and without the
-    # auto-mask: for footage whose cars drive with the camera, where the photometric loss alone learns no motion
+    # auto-mask; built for footage whose cars drive with the camera, measured there and on real frames: no help
     ("final warm-up prior", "final", {"reg_warmup_steps": 300, "lambda_pose_prior": 1.0}, "first"),
     ("final+ warm-up prior", "final+", {"reg_warmup_steps": 300, "lambda_pose_prior": 1.0}, "first"),
     # the still mask (`LossConfig.still_threshold`): pixels that the frames leave unchanged are left out, whatever the pose

@@ -292,7 +292,8 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
     # edge of the valid region see replicated values, not zeros (invalid pixels themselves are masked out)
     err = (tgt[None] - warped).abs().mean(2).reshape(G * B, 1, h, w_)     # target broadcast, not copied
     if cfg.still_threshold is not None:   # pixels the frames leave unchanged (a car that drives with the camera): out
-        valid = valid & ((tgt[None] - torch.stack(srcs)).abs().mean(2).reshape(G * B, 1, h, w_) >= cfg.still_threshold)
+        moved = (tgt[None] - torch.stack(srcs[:S])).abs().mean(2, keepdim=True) >= cfg.still_threshold   # (S, B, 1, h, w)
+        valid = valid & moved.repeat(G // S, 1, 1, 1, 1).reshape(G * B, 1, h, w_)    # once per source, not per scale
     m = valid.to(err.dtype)
     # mean over the valid pixels of each image, then over the batch (every image weighs the same, and a batch
     # split across DDP ranks averages to the same loss), summed over the pairs
@@ -364,14 +365,12 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
     if cfg.epipolar:
         if E is None: raise ValueError("E: required (B, S, 3, 3) when cfg.epipolar is on")
         check_tensor(E, "E", (B, S, 3, 3))
-        if E_ok is not None:
-            check_tensor(E_ok, "E_ok", (B, S))
-            E_ok = E_ok.bool()
+    if E_ok is not None:
+        check_tensor(E_ok, "E_ok", (B, S))
+        E_ok = E_ok.bool()
     if cfg.lambda_pose_prior > 0 and prior_T is None:
         raise ValueError("prior_T: required (B, S, 4, 4), the five-point poses, when cfg.lambda_pose_prior > 0")
-    if prior_T is not None:
-        check_tensor(prior_T, "prior_T", (B, S, 4, 4), finite=False)
-        if E_ok is not None: check_tensor(E_ok, "E_ok", (B, S))
+    if prior_T is not None: check_tensor(prior_T, "prior_T", (B, S, 4, 4), finite=False)
 
     with torch.autocast(target.device.type, enabled=False):
         f32 = lambda x: x.float()
@@ -417,7 +416,7 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
                      epi_share=E_ok.float().mean() if (cfg.epipolar and E_ok is not None) else target.new_ones(()),
                      valid=v_sum / max(n_pairs, 1))
         if prior_T is not None:                              # beyond the paper: the five-point pose prior (logged)
-            prior = pose_prior_loss(poses, prior_T.float(), None if E_ok is None else E_ok.bool())
+            prior = pose_prior_loss(poses, prior_T, E_ok)
             if cfg.lambda_pose_prior > 0:
                 total = total + cfg.lambda_pose_prior * prior
                 terms.update(total=total)
