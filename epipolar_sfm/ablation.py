@@ -30,13 +30,13 @@ from .eval_depth import evaluate_depth, source_indices
 from .eval_pose import evaluate_pose
 from .kitti import read_depth_png, read_frame
 from .synthetic import make_synthetic_dataset
-from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint, read_log
+from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint, read_log, refine_config
 
 # %% auto #0
 __all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'CLAIMS', 'Preset', 'Job', 'study_jobs', 'make_benchmark',
            'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown',
            'betainc_reg', 't_cdf', 't_quantile', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
-           'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source',
+           'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source', 'make_real_test',
            'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real',
            'run_ablation', 'cli_ablation']
 
@@ -70,6 +70,8 @@ class Preset:
     full_seeds: tuple | None = None    # real frames: the entries trained with every seed (None: all; others: the first)
     pose_steps: int | None = None      # real frames: steps of the pose row (None: `steps`)
     world: tuple = ()                  # synthetic: hard footage, (option, value) pairs of `make_synthetic_dataset` for every world
+    refine: tuple = ()                 # real frames: entries whose runs are also refined on the test frames' images (`train.refine`)
+    refine_steps: int = 200            # real frames: steps of that refinement, and of the from-scratch control on the test frames
 
     @property
     def world_tag(self) -> str:
@@ -104,7 +106,7 @@ PRESETS = {
                            test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up",
                                                            "final warm-up still"),
                            pose_data="kitti_odometry", full_seeds=("final", "no-epi", "sfmlearner smooth 0.005", "final warm-up", "final warm-up still"),
-                           pose_steps=500),
+                           pose_steps=500, refine=("final warm-up",)),
     "kitti": Preset(size=(128, 416), steps=None, epochs=26, width=1.0, lr=2e-4, workers=4, threads=0, parallel=1, val_max=200,
                     seeds=(0,), synthetic=False),
 }
@@ -579,13 +581,37 @@ def real_source(preset: Preset, data=None) -> Path:
     if not Path(src).is_dir(): raise FileNotFoundError(f"{src}: frame folder not found (--data)")
     return Path(src)
 
+def _prepared_copy(dst: Path, frames: list, K, preset: Preset, workers, progress) -> Path:
+    "`frames` copied into folder `dst` with K.txt and prepared as `epipolar-sfm prepare` does (resumable)."
+    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_K_file, write_frame_store
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in frames:
+        if not (dst / f.name).exists(): shutil.copyfile(f, dst / f.name)
+    write_K_file(dst / "K.txt", K)
+    s = FrameFolder(dst).sequences[0]
+    if not any(s.root.glob(f"essential_{s.camera}_*.npz")):
+        build_cache(s, size=fivepoint_size(s.size), train_size=tuple(preset.size), workers=workers, progress=progress)
+    write_frame_store(s, tuple(preset.size), progress=progress)
+    return dst
+
+def make_real_test(out, preset: Preset, data=None, workers: int | None = 0, progress: bool = True) -> Path:
+    """The held-out frames of a real-frames preset (`preset.test_range`) as a prepared folder `out/test`, for
+    test-time refinement (`train.refine`): their images only, no depth. Resumable."""
+    from epipolar_sfm.data import FrameFolder
+    src = real_source(preset, data)
+    seq = [s for s in FrameFolder(src).sequences if s.depth is not None][0]
+    lo, hi = preset.test_range
+    pick = [f for f in seq.frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
+    if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} (test_range); refining needs 3")
+    return _prepared_copy(Path(out) / "test", pick, seq.K, preset, workers, progress)
+
 def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0, progress: bool = True) -> tuple:
     """The data of a real-frames preset under `out`: the training frames (`preset.train_range`, by the number in their
     names) copied with K, prepared as `epipolar-sfm prepare` does (motion plan, five-point cache, resized frames);
     the held-out frames are scored in the source folder itself (their 2-view partner is the frame before, which may
     be a training frame: an image, never its depth). With `preset.pose_data`, a copy of that odometry tree, prepared,
     for the pose row. Resumable. Returns (train root, source folder, frame selection of the test, pose root or None)."""
-    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_K_file, write_frame_store
+    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_frame_store
     from epipolar_sfm.core import fixture
     out = Path(out)
     src = real_source(preset, data)
@@ -595,15 +621,7 @@ def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0,
     lo, hi = preset.train_range
     pick = [f for f in seq.frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
     if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} (train_range); a snippet needs 3")
-    train = out / "train"
-    train.mkdir(parents=True, exist_ok=True)
-    for f in pick:
-        if not (train / f.name).exists(): shutil.copyfile(f, train / f.name)
-    write_K_file(train / "K.txt", seq.K)
-    tseq = FrameFolder(train).sequences[0]
-    if not any(tseq.root.glob(f"essential_{tseq.camera}_*.npz")):
-        build_cache(tseq, size=fivepoint_size(tseq.size), train_size=tuple(preset.size), workers=workers, progress=progress)
-    write_frame_store(tseq, tuple(preset.size), progress=progress)
+    train = _prepared_copy(out / "train", pick, seq.K, preset, workers, progress)
     pose_root = None
     if preset.pose_data:
         odo = fixture(preset.pose_data)
@@ -647,8 +665,9 @@ def evaluate_pose_run(run, pose_root) -> dict:
                          fivepoint_atde=((s.get("five_point") or {}).get("atde") or {}).get("mean")))
     return rows[0] if len(rows) == 1 else dict(rows=rows)
 
-def real_markdown(summary, pose: dict | None, command: str, budget: str) -> str:
-    "The real-frames table: measured rows (mean ± std over seeds) against the lidar, the constant depth, and the pose row."
+def real_markdown(summary, pose: dict | None, command: str, budget: str, refine_steps: int | None = None) -> str:
+    """The real-frames table: measured rows (mean ± std over seeds) against the lidar, the constant depth, and the pose
+    row; with `refine_steps`, a line that says what the refined rows did."""
     lines = [f"Measured: {budget}; command: `{command}`. Mean ± std over the seeds; depth of the last checkpoint (no "
              "selection) on the held-out frames after per-image median scaling against the projected lidar, cap 80 m, "
              "no crop.", "",
@@ -665,6 +684,12 @@ def real_markdown(summary, pose: dict | None, command: str, budget: str) -> str:
         lines.append(f"| {r['name']} | {r['seeds']} | {g('depth_abs_rel')} | {g('depth_sq_rel')} | {g('depth_rmse', 2)} | "
                      f"{g('depth_rmse_log')} | {g('depth_a1')} | {g('train_minutes', 1)} | {verdict} |")
     lines.append(f"| constant depth | | {_pm(const, None)} | | | | | | |")
+    if refine_steps:
+        lines += ["", f"The rows *refined on the test frames* started from the trained networks of their entry (each seed its "
+                  f"own) and trained {refine_steps} more steps on the held-out frames' images (test-time refinement, "
+                  "`epipolar-sfm refine`; the lidar is never read): a different protocol from the rows above, whose "
+                  "networks never saw those frames. The from-scratch row trains as many steps on those images from the "
+                  "seeded start: what the images alone give. Their minutes are the refinement's."]
     if pose:
         lines += ["", "Pose, trained and scored on the real odometry slice (KITTI sequence 06, 51 frames; in-sample, one seed): "
                   "snippet ATE (SfMLearner's protocol, m, 3 frames), plain RMSE (m), ATDE (rad).", "",
@@ -735,15 +760,29 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
         pj = Job("final pose", "final", (), int(seeds[0]))
         pose_cfg = job_config(pj, dataclasses.replace(p, steps=p.pose_steps or p.steps), pose_root, None, out / "runs")
     status = run_jobs(cfgs + ([pose_cfg] if pose_cfg else []), p.parallel, p.threads, progress)
+    # test-time refinement (beyond the paper, `train.refine`): the runs of `p.refine` go on training on the held-out
+    # frames' images (never their lidar); a control trains as many steps on those images alone, from the seeded start
+    ref, k = [], p.refine_steps
+    todo_ref = [(j, c) for j, c in zip(jobs, cfgs) if j.name in p.refine and not status.get(str(c.out))]
+    if todo_ref:
+        test_root = make_real_test(out / "data", p, data, progress=progress)
+        quiet = dict(progress=False, tensorboard="off", log_every=10)
+        for j, c in todo_ref:
+            ref.append((f"{j.name}, refined on the test frames ({k} steps)",
+                        refine_config(c.out, test_root, k, out=Path(c.out).parent / f"{j.folder}-refined{k}", **quiet)))
+        j0, c0 = todo_ref[0]
+        ref.append((f"the test frames alone, from scratch ({k} steps)",
+                    refine_config(c0.out, test_root, k, out=Path(c0.out).parent / f"{j0.folder}-scratch{k}", init=None, **quiet)))
+        status.update(run_jobs([c for _, c in ref], p.parallel, p.threads, progress))
     rows = []
-    for j, c in zip(jobs, cfgs):
+    for name, c in [(j.name, c) for j, c in zip(jobs, cfgs)] + ref:
         if status.get(str(c.out)): continue
-        r = evaluate_real_run(c.out, src, test_frames, p); r["name"] = j.name
+        r = evaluate_real_run(c.out, src, test_frames, p); r["name"] = name
         rows.append(r)
     pose = None
     if pose_cfg is not None and not status.get(str(pose_cfg.out)):
         pose = evaluate_pose_run(pose_cfg.out, pose_root)
-    res = dict(out=str(out), runs=len(cfgs) + (pose_cfg is not None), failed=[k for k, v in status.items() if v],
+    res = dict(out=str(out), runs=len(cfgs) + (pose_cfg is not None) + len(ref), failed=[f for f, v in status.items() if v],
                seconds=time.time() - t0)
     if rows:
         df = pd.DataFrame(rows)
@@ -751,14 +790,14 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
         budget = (f"{Path(src).name}: trained on frames {p.train_range[0]}-{p.train_range[1]}, scored on {test_frames} "
                   f"({p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}, lr {p.lr}, "
                   f"{p.parallel} run{'s' if p.parallel > 1 else ''} at a time with {p.threads} torch thread{'s' if p.threads > 1 else ''} each")
-        md = real_markdown(summary, pose, command or "epipolar-sfm ablation --preset kitti360-cpu", budget)
+        md = real_markdown(summary, pose, command or "epipolar-sfm ablation --preset kitti360-cpu", budget, k if ref else None)
         with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
         with atomic_path(out / "summary.csv", suffix=".csv") as tmp: summary.to_csv(tmp, index=False)
         atomic_write_text(out / "real_table.md", md)
         if pose is not None: atomic_write_text(out / "pose.json", json.dumps(pose, indent=1, default=float) + "\n")
         firsts = {}
-        for j, c in zip(jobs, cfgs):
-            if j.name not in firsts and not status.get(str(c.out)): firsts[j.name] = c.out
+        for name, c in [(j.name, c) for j, c in zip(jobs, cfgs)] + ref[:-1]:
+            if name not in firsts and not status.get(str(c.out)): firsts[name] = c.out
         lo, hi = p.test_range
         lidar_figure(firsts, src, (lo + 1, (lo + hi) // 2, hi - 1), out / "lidar_depth.png")
         atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), command=command,

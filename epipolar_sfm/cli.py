@@ -26,6 +26,7 @@ COMMANDS = {
     "fivepoint":  ("epipolar_sfm.fivepoint",  "cli_fivepoint",  "SIFT + five-point essential matrices for every training pair"),
     "prepare":    ("epipolar_sfm.data",       "cli_prepare",    "resize KITTI raw / odometry frames (or your own) and build the five-point cache"),
     "train":      ("epipolar_sfm.train",      "cli_train",      "train depth and pose networks (one variant of the paper)"),
+    "refine":     ("epipolar_sfm.train",      "cli_refine",     "go on training a run on new frames (test-time refinement, no ground truth)"),
     "predict":    ("epipolar_sfm.train",      "cli_predict",    "depth maps and poses of frames or folders from a checkpoint"),
     "export":     ("epipolar_sfm.export",     "cli_export",     "the depth or pose network as ONNX or TorchScript, for use outside PyTorch"),
     "eval-depth": ("epipolar_sfm.eval_depth", "cli_eval_depth", "depth metrics on the Eigen split"),

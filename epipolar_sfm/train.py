@@ -44,12 +44,13 @@ from .nets import NetConfig, Variant, depth_passes, variant
 
 # %% auto #0
 __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE_EXTS', 'TrainConfig', 'lr_at',
-           'resolve_precision', 'Nets', 'save_checkpoint', 'read_checkpoint', 'TrainState', 'checkpoint_candidates',
-           'find_resume', 'restore', 'ResumableSampler', 'SeededDataset', 'build_datasets', 'make_loader',
-           'paired_init', 'build_nets', 'train_step', 'Checkpoints', 'validate', 'RunLog', 'read_log', 'Reporter',
-           'validation_stage', 'TrainingDiverged', 'train', 'TrainedModel', 'checkpoint_path', 'load_checkpoint',
-           'predict_depth_tensor', 'predict_depth', 'predict_pose', 'field_comments', 'train_arg_parser',
-           'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence', 'cli_predict']
+           'resolve_precision', 'Nets', 'save_checkpoint', 'read_checkpoint', 'checkpoint_path', 'TrainState',
+           'checkpoint_candidates', 'find_resume', 'restore', 'init_weights', 'ResumableSampler', 'SeededDataset',
+           'build_datasets', 'make_loader', 'paired_init', 'build_nets', 'train_step', 'Checkpoints', 'validate',
+           'RunLog', 'read_log', 'Reporter', 'validation_stage', 'TrainingDiverged', 'train', 'TrainedModel',
+           'load_checkpoint', 'predict_depth_tensor', 'predict_depth', 'predict_pose', 'field_comments',
+           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence',
+           'cli_predict', 'refine_config', 'refine', 'cli_refine']
 
 # %% ../nbs/07_train.ipynb #db6cab84
 @dataclass
@@ -80,6 +81,7 @@ class TrainConfig:
     epochs: int = 26                   # passes over the training snippets, when `steps` is None
     time_limit_min: float | None = None  # stop, with a checkpoint, at the first step after this many minutes (over resumes)
     seed: int = 0                      # seed of the initial weights, the data order and the augmentation
+    init: str | None = None            # start from the networks of this checkpoint or run folder (fine-tuning; a fresh optimizer)
     workers: int = 2                   # DataLoader processes that decode snippets (0: in this process)
     precision: str = "auto"            # auto (bf16 where measured faster: CUDA with bf16, CPUs with AVX-512 bf16/AMX), fp32, bf16, fp16
     memory_format: str = "auto"        # auto (NCHW: channels_last was never faster under bf16 on this CPU), nchw, channels_last
@@ -260,6 +262,16 @@ def read_checkpoint(path) -> dict:
         raise ValueError(f"{path}: not an epipolar_sfm checkpoint (expected format {CKPT_FORMAT})")
     return ck
 
+def checkpoint_path(path) -> Path:
+    "A checkpoint file, or a run folder's `checkpoints/best.pt` (else `last.pt`)."
+    p = Path(path)
+    if p.is_dir():
+        for q in (p / "checkpoints" / "best.pt", p / "checkpoints" / "last.pt", p / "best.pt", p / "last.pt"):
+            if q.is_file(): return q
+        raise FileNotFoundError(f"{p}: no checkpoint in this folder (expected checkpoints/best.pt or checkpoints/last.pt)")
+    if not p.is_file(): raise FileNotFoundError(f"{p}: no such checkpoint file or run folder")
+    return p
+
 
 # %% ../nbs/07_train.ipynb #e1700004
 @dataclass
@@ -337,6 +349,21 @@ def restore(ck: dict, nets, opt, scaler=None) -> TrainState:
     if scaler is not None and ck.get("scaler"): scaler.load_state_dict(ck["scaler"])
     _set_rng_state(ck["rng"])
     return TrainState.from_checkpoint(ck)
+
+# %% ../nbs/07_train.ipynb #cb810e9c
+def init_weights(nets, path, cfg: TrainConfig):
+    """Load the depth and pose networks of checkpoint or run folder `path` into `nets` (the `init` of `cfg`); a
+    checkpoint whose networks differ from `cfg`'s (another variant, width or depth input) is refused, both named."""
+    p = checkpoint_path(path)
+    ck = read_checkpoint(p)
+    try:
+        nets.depth_net.load_state_dict(ck["depth_net"]); nets.pose_net.load_state_dict(ck["pose_net"])
+    except RuntimeError as e:
+        theirs = ck.get("config", {})
+        raise ValueError(f"TrainConfig.init: {p} holds the networks of variant {ck.get('variant')!r} with net "
+                         f"{theirs.get('net', {})}, which do not fit this run's variant {cfg.variant!r} with net {cfg.net} "
+                         f"({str(e).splitlines()[0][:120]})") from None
+    return nets
 
 # %% ../nbs/07_train.ipynb #419028a9
 class ResumableSampler(Sampler):
@@ -771,6 +798,7 @@ def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
     spec, precision = cfg.variant_spec(), resolve_precision(cfg, device)
     mf = torch.channels_last if cfg.memory_format == "channels_last" else None
     nets, opt, scaler = build_nets(cfg, device, distributed)                # 3. the networks (seeded), the optimizer
+    if resume is None and cfg.init is not None: init_weights(nets, cfg.init, cfg)   # fine-tuning: another run's weights
     sampler, loader = make_loader(train_ds, cfg, rank, world, pin_memory=device.type == "cuda")
     total = cfg.steps or cfg.epochs * sampler.steps_per_epoch
     st = restore(resume, nets, opt, scaler) if resume is not None else TrainState()
@@ -885,16 +913,6 @@ def _file_sha(path: Path) -> str:
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 22), b""): h.update(chunk)
     return h.hexdigest()[:16]
-
-def checkpoint_path(path) -> Path:
-    "A checkpoint file, or a run folder's `checkpoints/best.pt` (else `last.pt`)."
-    p = Path(path)
-    if p.is_dir():
-        for q in (p / "checkpoints" / "best.pt", p / "checkpoints" / "last.pt", p / "best.pt", p / "last.pt"):
-            if q.is_file(): return q
-        raise FileNotFoundError(f"{p}: no checkpoint in this folder (expected checkpoints/best.pt or checkpoints/last.pt)")
-    if not p.is_file(): raise FileNotFoundError(f"{p}: no such checkpoint file or run folder")
-    return p
 
 def load_checkpoint(path, device="auto") -> TrainedModel:
     "The networks of a checkpoint file or run folder (best.pt, else last.pt), in eval mode on `device`."
@@ -1158,3 +1176,45 @@ def cli_predict(argv: list[str] | None = None) -> int:
     print(f"depth of {len(res['frames'])} frames in {a.out}" + (f"; trajectory {res['trajectory']}" if "trajectory" in res else ""))
     return 0
 
+
+# %% ../nbs/07_train.ipynb #49e933ce
+def refine_config(run, data, steps: int = 200, out=None, **overrides) -> TrainConfig:
+    """The `TrainConfig` of refining trained run `run` (a run folder) on the prepared frames `data`: the run's settings
+    and networks (`init`), `steps` steps at its learning rate (constant, no warm-up), the regularisers at full weight
+    from the first step, no validation, into `out` (default `RUN/refined/<name of data>`); `overrides` set any field."""
+    run, data = Path(run), Path(data)
+    cj = run / "config.json"
+    if not cj.is_file(): raise FileNotFoundError(f"{cj}: refine expects a run folder holding config.json (and checkpoints/)")
+    checkpoint_path(run)                                        # a clear error now for a run without checkpoints
+    if not data.exists(): raise FileNotFoundError(f"{data}: no such folder of frames to refine on")
+    if not (isinstance(steps, int) and steps >= 1): raise ValueError(f"refine: steps: expected an integer >= 1, got {steps!r}")
+    base = TrainConfig.load(cj)
+    loss = {**base.loss, "reg_warmup_steps": 0}
+    d = {**base.to_dict(), **dict(data=str(data), layout="auto", split=TrainConfig.split, sequences=None, val_data=None,
+                                  val_split=None, init=str(run), steps=steps, time_limit_min=None, schedule="constant",
+                                  warmup_steps=0, val_every=None, ckpt_every=min(base.ckpt_every, steps), loss=loss,
+                                  out=str(out if out is not None else run / "refined" / data.name))}
+    d.update(overrides)
+    return TrainConfig.from_dict(d)
+
+def refine(run, data, steps: int = 200, out=None, **overrides) -> Path:
+    "Test-time refinement: train `refine_config(run, data, steps, out, **overrides)`; returns the refined run folder."
+    return train(refine_config(run, data, steps, out, **overrides))
+
+def cli_refine(argv: list[str] | None = None) -> int:
+    "`epipolar-sfm refine RUN DATA`: go on training a run on new frames (self-supervised, no ground truth), then predict from the result."
+    p = argparse.ArgumentParser(prog="epipolar-sfm refine", description=cli_refine.__doc__)
+    p.add_argument("run", help="a trained run folder (config.json, checkpoints/)")
+    p.add_argument("data", help="the frames to refine on, prepared with `epipolar-sfm prepare DATA --size H W` at the run's size")
+    p.add_argument("--steps", type=int, default=200, help="optimisation steps (default: 200)")
+    p.add_argument("--lr", type=float, default=None, help="learning rate (default: the run's)")
+    p.add_argument("--out", default=None, help="the refined run's folder (default: RUN/refined/<name of DATA>); rerun to resume")
+    p.add_argument("--workers", type=int, default=None, help="DataLoader processes (default: the run's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    a = p.parse_args(argv)
+    if a.steps < 1: p.error(f"--steps: expected 1 or more, got {a.steps}")
+    over = {k: v for k, v in dict(lr=a.lr, workers=a.workers).items() if v is not None}
+    if a.no_progress: over["progress"] = False
+    out = refine(a.run, a.data, a.steps, a.out, **over)
+    print(f"refined run: {out} (depth: epipolar-sfm predict {out} {a.data} --out DIR)")
+    return 0

@@ -1,6 +1,7 @@
 """The README's "Your own frames" recipe, run as written on real footage with a stop: KITTI-360 frames of the shared
 fixture with one frame repeated (a queue at a light) and their lidar depth in depth/. Smoke flags make it short
 (2 steps, width 0.125, 64x208); the commands, their order and their other flags are the README's."""
+import json
 import re
 import shlex
 import shutil
@@ -58,3 +59,42 @@ def test_own_frames_recipe_on_footage_with_a_stop(tmp_path):
     assert (tmp_path / "depth_of_my_frames").is_dir() and list((tmp_path / "depth_of_my_frames").glob("*_depth.npy"))
     assert "abs_rel" in ev.lower().replace(" ", "_") or "Abs Rel" in ev, ev
     assert "25-29" in ev, ev
+
+
+def refine_recipe() -> list:
+    text = (repo_root(Path(__file__).parent) / "README.md").read_text()
+    sec = text[text.index("**A trained model on footage it has not seen"):]
+    block = re.search(r"```sh\n(.*?)```", sec, re.S).group(1)
+    return [l.split("#")[0].strip() for l in block.splitlines() if l.strip() and not l.startswith("#")]
+
+
+def _cli(argv, cwd):
+    r = subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *argv], cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, (argv, r.stdout[-2000:], r.stderr[-2000:])
+    return r.stdout + r.stderr
+
+
+def test_readme_refine_recipe_on_frames_the_run_has_not_seen(tmp_path):
+    """A tiny run on KITTI-360 frames 3000-3009 as runs/mine, then the README's refinement commands, as written, on
+    frames 3035-3044 (smoke flags: 64x208, 2 steps): the refined run starts from runs/mine and predicts depth."""
+    fx, fy, cx, cy = (K360 / "K.txt").read_text().split()
+    for name, rng in (("my_frames", range(3000, 3010)), ("new_frames", range(3035, 3045))):
+        (tmp_path / name).mkdir()
+        for f in rng: shutil.copy(K360 / "frames" / f"000000{f}.png", tmp_path / name / f"000000{f}.png")
+    _cli(["prepare", "my_frames", "--K", fx, fy, cx, cy, "--size", "64", "208", "--workers", "0", "--no-progress"], tmp_path)
+    _cli(["train", "--data", "my_frames", "--out", "runs/mine", "--size", "64", "208", "--steps", "2", "--net", "width=0.125",
+          "--workers", "0", "--no-progress", "--tensorboard", "off"], tmp_path)
+    lines = refine_recipe()
+    assert [l.split()[1] for l in lines] == ["prepare", "refine", "predict"], lines
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        if argv[0] == "prepare":
+            k = argv.index("--K"); argv[k + 1:k + 5] = [fx, fy, cx, cy]
+            k = argv.index("--size"); argv[k + 1:k + 3] = ["64", "208"]
+            argv += ["--workers", "0", "--no-progress"]
+        if argv[0] == "refine": argv += ["--steps", "2", "--workers", "0", "--no-progress"]
+        out = _cli(argv, tmp_path)
+    refined = tmp_path / "runs/mine/refined/new_frames"
+    cfg = json.loads((refined / "config.json").read_text())
+    assert (cfg["init"], cfg["data"], cfg["steps"], cfg["size"]) == ("runs/mine", "new_frames", 2, [64, 208]), cfg
+    assert len(list((tmp_path / "depth_of_new_frames").glob("*_depth.npy"))) == 10, out
