@@ -119,7 +119,9 @@ def export_model(model_or_ckpt, out, format: str | None = None, net: str = "dept
             with torch.no_grad(): got = torch.jit.load(str(out))(*x2).numpy()
         elif importlib.util.find_spec("onnxruntime") is not None:
             got = run_onnx(out, {k: v.numpy() for k, v in zip(mod.inputs, x2)})[0]
-        if got is not None: res["max_rel_diff"] = float(np.max(np.abs(got - want) / np.maximum(np.abs(want), 1e-12)))
+        if got is not None:                     # relative to each snippet's largest magnitude (pose components may be ~0)
+            scale = np.abs(want).reshape(len(want), -1).max(1).reshape(-1, *[1] * (want.ndim - 1))
+            res["max_rel_diff"] = float(np.max(np.abs(got - want) / np.maximum(scale, 1e-12)))
     return res
 
 def run_onnx(path, feeds: dict) -> list:
