@@ -594,15 +594,20 @@ def _prepared_copy(dst: Path, frames: list, K, preset: Preset, workers, progress
     write_frame_store(s, tuple(preset.size), progress=progress)
     return dst
 
+def _frames_in(src: Path, rng: tuple, what: str) -> tuple:
+    "(the sequence of `src` with ground truth, its frames numbered within `rng`); at least 3, else an error naming `what`."
+    from epipolar_sfm.data import FrameFolder
+    seqs = [s for s in FrameFolder(src).sequences if s.depth is not None]
+    if not seqs: raise ValueError(f"{src}: no frames with a depth/ folder of ground truth (see data.FrameFolder)")
+    lo, hi = rng
+    pick = [f for f in seqs[0].frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
+    if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} ({what}); a snippet needs 3")
+    return seqs[0], pick
+
 def make_real_test(out, preset: Preset, data=None, workers: int | None = 0, progress: bool = True) -> Path:
     """The held-out frames of a real-frames preset (`preset.test_range`) as a prepared folder `out/test`, for
     test-time refinement (`train.refine`): their images only, no depth. Resumable."""
-    from epipolar_sfm.data import FrameFolder
-    src = real_source(preset, data)
-    seq = [s for s in FrameFolder(src).sequences if s.depth is not None][0]
-    lo, hi = preset.test_range
-    pick = [f for f in seq.frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
-    if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} (test_range); refining needs 3")
+    seq, pick = _frames_in(real_source(preset, data), preset.test_range, "test_range")
     return _prepared_copy(Path(out) / "test", pick, seq.K, preset, workers, progress)
 
 def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0, progress: bool = True) -> tuple:
@@ -611,16 +616,11 @@ def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0,
     the held-out frames are scored in the source folder itself (their 2-view partner is the frame before, which may
     be a training frame: an image, never its depth). With `preset.pose_data`, a copy of that odometry tree, prepared,
     for the pose row. Resumable. Returns (train root, source folder, frame selection of the test, pose root or None)."""
-    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_frame_store
+    from epipolar_sfm.data import fivepoint_size, write_frame_store
     from epipolar_sfm.core import fixture
     out = Path(out)
     src = real_source(preset, data)
-    seqs = [s for s in FrameFolder(src).sequences if s.depth is not None]
-    if not seqs: raise ValueError(f"{src}: no frames with a depth/ folder of ground truth (see data.FrameFolder)")
-    seq = seqs[0]
-    lo, hi = preset.train_range
-    pick = [f for f in seq.frames if (n := _frame_number(f)) is not None and lo <= n <= hi]
-    if len(pick) < 3: raise ValueError(f"{src}: {len(pick)} frames numbered {lo}-{hi} (train_range); a snippet needs 3")
+    seq, pick = _frames_in(src, preset.train_range, "train_range")
     train = _prepared_copy(out / "train", pick, seq.K, preset, workers, progress)
     pose_root = None
     if preset.pose_data:
@@ -762,7 +762,7 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
     status = run_jobs(cfgs + ([pose_cfg] if pose_cfg else []), p.parallel, p.threads, progress)
     # test-time refinement (beyond the paper, `train.refine`): the runs of `p.refine` go on training on the held-out
     # frames' images (never their lidar); a control trains as many steps on those images alone, from the seeded start
-    ref, k = [], p.refine_steps
+    ref, k, control = [], p.refine_steps, None
     todo_ref = [(j, c) for j, c in zip(jobs, cfgs) if j.name in p.refine and not status.get(str(c.out))]
     if todo_ref:
         test_root = make_real_test(out / "data", p, data, progress=progress)
@@ -771,11 +771,13 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
             ref.append((f"{j.name}, refined on the test frames ({k} steps)",
                         refine_config(c.out, test_root, k, out=Path(c.out).parent / f"{j.folder}-refined{k}", **quiet)))
         j0, c0 = todo_ref[0]
-        ref.append((f"the test frames alone, from scratch ({k} steps)",
-                    refine_config(c0.out, test_root, k, out=Path(c0.out).parent / f"{j0.folder}-scratch{k}", init=None, **quiet)))
+        control = f"the test frames alone, from scratch ({k} steps)"
+        ref.append((control, refine_config(c0.out, test_root, k, out=Path(c0.out).parent / f"{j0.folder}-scratch{k}",
+                                           init=None, **quiet)))
         status.update(run_jobs([c for _, c in ref], p.parallel, p.threads, progress))
+    named = [(j.name, c) for j, c in zip(jobs, cfgs)] + ref          # (row name, config) of every depth run
     rows = []
-    for name, c in [(j.name, c) for j, c in zip(jobs, cfgs)] + ref:
+    for name, c in named:
         if status.get(str(c.out)): continue
         r = evaluate_real_run(c.out, src, test_frames, p); r["name"] = name
         rows.append(r)
@@ -796,8 +798,8 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
         atomic_write_text(out / "real_table.md", md)
         if pose is not None: atomic_write_text(out / "pose.json", json.dumps(pose, indent=1, default=float) + "\n")
         firsts = {}
-        for name, c in [(j.name, c) for j, c in zip(jobs, cfgs)] + ref[:-1]:
-            if name not in firsts and not status.get(str(c.out)): firsts[name] = c.out
+        for name, c in named:                                         # the control's flat map is left out
+            if name != control and name not in firsts and not status.get(str(c.out)): firsts[name] = c.out
         lo, hi = p.test_range
         lidar_figure(firsts, src, (lo + 1, (lo + hi) // 2, hi - 1), out / "lidar_depth.png")
         atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), command=command,
