@@ -2,10 +2,10 @@
 objective (the data term: photometric + SSIM; lambda_s x smoothness; lambda_d x depth consistency), at the initial
 weights of a seed, on a few batches of a training world. Prints a table (one row per variant and batch).
 
-    python bench/grad_balance.py --data /tmp/claims/data/world-0-train              # a synthetic world (epipolar-sfm synth)
-    python bench/grad_balance.py --data runs/kitti360/data/train --variants final final+ --loss '{"automask_threshold": 0.05}'
+    python bench/grad_balance.py --data runs/synthetic-cpu-claims/data/world-0-train     # the claims study's world
+    python bench/grad_balance.py --data runs/kitti360-cpu/data/train --variants final final+ --loss '{"automask_threshold": 0.05}'
 
-Measured (session 5, synthetic world 0 of synthetic-cpu-claims, seed 0, 208x64, width 0.25, first batch):
+Measured (synthetic world 0 of synthetic-cpu-claims, seed 0, 208x64, width 0.25, first batch):
 final 0.592 / 8.58 / 6.86, first-order 0.592 / 2.23 / 6.86, final+ (tau 0.05) 0.679 / 8.58 / 6.86: at the start the
 data term is 12-15 times smaller than the regularisers in `final` (see nbs/03_losses, the final+ diagnosis).
 """

@@ -8,8 +8,8 @@ Rows, one run (compare the ratios, not the absolute numbers: the machine is shar
   * train: `epipolar-sfm train`'s own snippets/s (log.csv) over --train-steps steps of `final` at width 0.25
     (what a user sees; 0 skips it).
 Sources: the synthetic world rendered at the training size (what the presets train on); the KITTI-360 frames as
-`prepare` leaves them (the resized store); the same frames decoded from the full-resolution originals (what the
-loader did before the store, `SnippetDataset(store=False)`).
+`prepare` leaves them (the resized store); the same frames decoded from the full-resolution originals (the loader
+without the store, `SnippetDataset(store=False)`).
 """
 import argparse
 import json

@@ -1,15 +1,15 @@
-"""The SfMLearner baseline checked against the peer's own code (issue 13): SfmLearner-Pytorch's training step
+"""The SfMLearner baseline checked against the peer's own code: SfmLearner-Pytorch's training step
 (ClementPinard, commit 59689e6, MIT; `shared/peers/sfmlearner_pytorch`, imported from there, nothing copied) and this
 package's `sfmlearner` variant, trained on the same benchmark world with the same data (our `SnippetDataset`, same
 sampler, seeds and augmentation: every step sees the same batch in both), for the same number of steps, then
 evaluated the same way on the held-out world, beside a constant-depth prediction.
 
-    python bench/peer_baseline.py --data /tmp/acc/world --val /tmp/acc/val --steps 800 --runs /tmp/peer/runs \\
-        --out /tmp/peer/table.json                       # peer + ours + constant, then the table
+    python bench/peer_baseline.py --data runs/acc/world --val runs/acc/val --steps 800 --runs runs/peer \\
+        --out runs/peer/table.json                       # peer + ours + constant, then the table
     python bench/peer_baseline.py ... --only peer        # one model (results are kept per run: rerun to fill the rest)
     python bench/peer_baseline.py ... --only ours --tag smooth0.1 --loss '{"lambda_smooth": 0.1}'   # one change
     python bench/peer_baseline.py ... --check-pose       # the pose convention: peer's inverse_warp vs our T_{t->s}
-    python bench/peer_baseline.py ... --minutes 5 --runs /tmp/peer/5min   # one wall-clock budget: every row trains
+    python bench/peer_baseline.py ... --minutes 5 --runs runs/peer-5min   # one wall-clock budget: every row trains
                                                          # 5 minutes (as many steps as it gets), then the table
     python bench/peer_baseline.py ... --only ours --variant final --net '{"width": 0.25}' --tag final_w0.25
                                                          # any variant (2- and 3-view depth nets see the previous
@@ -33,8 +33,8 @@ Each run writes `<runs>/<name>/result.json` (metrics, steps, wall time, curve of
 a finished run is not trained again. The table is printed from every result.json found and written to --out.
 Run one training at a time: the machine is shared (torch threads default 1).
 
-Measured (2026 session, issue 13; world /tmp/acc/world 2 x 120 frames, held-out /tmp/acc/val 38 snippets, 64x208,
-batch 4, seed 0, width 1, bf16 nets, 1 thread on a loaded 2-core machine; times are wall, noisy):
+Measured (a synthetic training world of 2 x 120 frames, `epipolar-sfm synth`, and a held-out one of 38 snippets,
+64x208, batch 4, seed 0, width 1, bf16 nets, 1 thread on a loaded 2-core machine; times are wall, noisy):
 
     row                                              AbsRel   RMSE    a1   depth_cv steps wall s
     SfmLearner-Pytorch code                          0.2022  14.99  0.657  0.597    800    622
@@ -43,8 +43,8 @@ batch 4, seed 0, width 1, bf16 nets, 1 thread on a loaded 2-core machine; times 
     ... [smooth0.005]  --loss '{"lambda_smooth": 0.005}'  0.2885  20.92  0.577  2.813    400    398
     constant depth                                   0.5259  21.09  0.279  0.000      0      0
 
-One budget (session 6, issue 16; `--minutes 8 --precision fp32`, the claims study's world 0: training world-0-train,
-scored on world-0-test, 1 thread each, two runs at a time on the 2 GHz 2-core Xeon; seed 0):
+One budget (`--minutes 8 --precision fp32`, the claims study's world 0: training world-0-train, scored on
+world-0-test, 1 thread each, two runs at a time on a 2.0 GHz 2-core Xeon; seed 0):
 
     row                                              AbsRel   RMSE    a1   depth_cv steps wall s
     SfmLearner-Pytorch code (width 1, lr 2e-4)       0.2986  17.00  0.506  0.433    299    481
@@ -306,9 +306,10 @@ def table(runs: Path, out: Path | None):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", default="/tmp/acc/world", help="training world (odometry layout with its five-point cache)")
-    p.add_argument("--val", default="/tmp/acc/val", help="held-out world (with depth/)")
-    p.add_argument("--runs", default="/tmp/peer/runs", help="a folder of runs (one sub-folder per model)")
+    p.add_argument("--data", default="runs/synthetic-cpu-claims/data/world-0-train",
+                   help="training world (odometry layout with its five-point cache; default: the claims study's)")
+    p.add_argument("--val", default="runs/synthetic-cpu-claims/data/world-0-test", help="held-out world (with depth/)")
+    p.add_argument("--runs", default="runs/peer", help="a folder of runs (one sub-folder per model)")
     p.add_argument("--out", default=None, help="write the table as JSON here")
     p.add_argument("--only", choices=["peer", "ours", "const", "table"], default=None, help="do just this one")
     p.add_argument("--check-pose", action="store_true", help="only the pose-convention check")

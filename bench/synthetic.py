@@ -5,7 +5,7 @@
 Prints one row per (size, ss): world build time, render-only ms/frame (wall median and best, and
 process CPU time, which is less disturbed by other jobs on a shared machine) and frames/s, and
 render + PNG encode + atomic write (`make_synthetic_dataset`, one worker) frames/s.
-The target (issue 3) is >= 30 frames/s at 416x128 on one core.
+The target is >= 30 frames/s at 416x128 on one core.
 """
 import os
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):

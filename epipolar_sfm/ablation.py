@@ -37,8 +37,9 @@ __all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'CLAIMS', 'Pre
            'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown',
            'betainc_reg', 't_cdf', 't_quantile', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
            'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source', 'make_real_test',
-           'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'lidar_figure', 'run_real',
-           'run_ablation', 'cli_ablation']
+           'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'panel_grid',
+           'lidar_figure', 'machine_info', 'study_command', 'write_meta', 'preset_from_meta', 'study_tables',
+           'write_study_tables', 'run_real', 'run_ablation', 'cli_ablation']
 
 # %% ../nbs/13_ablation.ipynb #f7e299fb
 @dataclass(frozen=True)
@@ -79,18 +80,18 @@ class Preset:
         return "".join(f"-{v}" if k == "speed_profile" else f"-{k}" if v is True else f"-{k}{v}" for k, v in self.world)
 
 PRESETS = {
-    # this 2-core CPU: all of the study within about 75 minutes (see the measurements below)
+    # the paper's rows, the weight study and final+ on the synthetic world (see *Choosing the CPU budget*)
     "synthetic-cpu": Preset(lr=1e-3),
-    # the paper's claims, paired: the six entries the claims compare, 5 seeds each (the same seed = the same data
-    # order, augmentation and initial weights of the shared layers); 300 steps fit 30 runs in about 75 minutes of
-    # the 2 GHz 2-core machine of session 4
+    # the paper's claims, paired: the entries the claims compare, 5 seeds each (the same seed = the same data order,
+    # augmentation and initial weights of the shared layers); 300 steps: its first 30 runs took 78 minutes, two at a
+    # time, on a 2.0 GHz 2-core Xeon (results/synthetic-cpu-claims/meta.json)
     "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
                                    study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view",
                                           "final warm-up 100", "first-order warm-up 100")),
     # the smoothness claim (both regularisers warmed up) and ours vs SfMLearner at 10/3 the claims budget: 15 runs of
-    # 1000 steps, about 125 minutes two at a time on the 2 GHz 2-core machine of sessions 3-7 from nothing; the
-    # same --out as synthetic-cpu-claims continues those 300-step runs (same world, seeds and configs; `steps` may grow
-    # on a resume, see `train`) and then takes 7/10 of that
+    # 1000 steps; the same --out as synthetic-cpu-claims continues those 300-step runs (same world, seeds and configs;
+    # `steps` may grow on a resume, see `train`): 78 minutes, two at a time, on a 2.0 GHz 2-core Xeon (its meta.json),
+    # about 7/10 of what the runs take from nothing
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1000, seeds=(0, 1, 2, 3, 4),
                                  study=("final warm-up 100", "first-order warm-up 100", "sfmlearner smooth 0.005")),
     # hard footage: every world (training, validation, held-out) slows to a standstill for a fifth of its frames and has
@@ -100,8 +101,8 @@ PRESETS = {
                                  study=("final warm-up", "sfmlearner smooth 0.005", "final warm-up still")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
-    # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps take about 17 minutes a run in fp32, two at a
-    # time, on the 2 GHz 2-core machine of sessions 3-5; the pose row trains on the odometry slice
+    # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps took 15-19 minutes a `final` run in fp32, two
+    # at a time, on a 2.0 GHz 2-core Xeon (results/kitti360-cpu/results.csv); the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
                            test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up",
                                                            "final warm-up still"),
@@ -316,7 +317,7 @@ def _pm(m, s, digits=3):
 
 def ablation_markdown(summary, preset_name: str, command: str, budget: str) -> str:
     """The ablation table (measured rows, mean ± std over seeds, beside the paper's reported Abs Rel). Results that
-    have the network's ATDE on the five-point pairs (`pose_atde_fp_pairs`, session 8 on) get that column too."""
+    have the network's ATDE on the five-point pairs (`pose_atde_fp_pairs`; older results.csv files lack it) get that column too."""
     same = "pose_atde_fp_pairs" in summary and bool(summary["pose_atde_fp_pairs"].notna().any())
     extra_h, extra_s = (" ATDE, five-point's pairs |", "---|") if same else ("", "")
     lines = [f"Measured: {budget}; command: `{command}`. Mean ± std over the seeds; depth after per-image median scaling "
@@ -698,47 +699,217 @@ def real_markdown(summary, pose: dict | None, command: str, budget: str, refine_
                   f"{_pm(pose.get('atde'), None, 4)} | {_pm(pose.get('fivepoint_atde'), None, 4)} |"]
     return "\n".join(lines) + "\n"
 
-def lidar_figure(runs: dict, src, frames, path, cmap: str = "magma") -> Path:
-    "Image, its lidar points and each run's predicted inverse depth (median-scaled to the lidar), one row per frame."
+def _grid_rects(nrows: int, ncols: int, aspect: float, width_in: float = 9.0, label_in: float = 1.5, title_in: float = 0.25,
+                gap_in: float = 0.04) -> tuple:
+    """The layout of `panel_grid` in inches: (figure width, figure height, {(row, col): (left, bottom, width, height)}),
+    panels of height/width `aspect` in `ncols` columns right of a label column of `label_in`, below a title strip."""
+    pw = (width_in - label_in - 0.05 - gap_in * (ncols - 1)) / ncols
+    ph = pw * aspect
+    height = title_in + nrows * ph + (nrows - 1) * gap_in + 0.05
+    rects = {(i, j): (label_in + j * (pw + gap_in), height - title_in - (i + 1) * ph - i * gap_in, pw, ph)
+             for i in range(nrows) for j in range(ncols)}
+    return width_in, height, rects
+
+def panel_grid(rows: dict, col_titles, path, width_in: float = 9.0, dpi: int = 120) -> Path:
+    """A figure that reads at a page's width: one row per entry of `rows` (its name, wrapped, on the left; its value a
+    list of images, (H, W, 3) floats in [0, 1] or uint8, one per column), one column per `col_titles`; PNG, atomic."""
+    import textwrap
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    names = list(rows)
+    if not names or any(len(rows[n]) != len(col_titles) for n in names):
+        raise ValueError(f"rows: expected {len(col_titles)} images in every row, one per column title")
+    h, w = np.asarray(rows[names[0]][0]).shape[:2]
+    W, H, rects = _grid_rects(len(names), len(col_titles), h / w, width_in)
+    fig = plt.figure(figsize=(W, H))
+    for i, name in enumerate(names):
+        for j, im in enumerate(rows[name]):
+            l, b, pw, ph = rects[i, j]
+            ax = fig.add_axes((l / W, b / H, pw / W, ph / H))
+            ax.imshow(np.asarray(im), aspect="auto")
+            ax.set_xticks([]); ax.set_yticks([])
+            if i == 0: ax.set_title(str(col_titles[j]), fontsize=9, pad=3)
+        l, b, pw, ph = rects[i, 0]
+        fig.text((l - 0.06) / W, (b + ph / 2) / H, textwrap.fill(str(name), 20), ha="right", va="center", fontsize=8.5)
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp: fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    return path
+
+def lidar_figure(runs: dict, src, frames, path, cmap: str = "magma") -> Path:
+    """For a page: one column per frame, one row each for the image, its lidar points (inverse depth, over the dimmed
+    image) and every run's predicted inverse depth (median-scaled to the lidar), on the lidar's colour range per frame."""
+    import matplotlib
     from epipolar_sfm.data import FrameFolder, read_gt_depth
+    cm = matplotlib.colormaps[cmap]
     seq = [s for s in FrameFolder(src).sequences if s.depth is not None][0]
     idx = [i for i, f in enumerate(seq.frames) if _frame_number(f) in set(map(float, frames))]
     models = {name: load_checkpoint(Path(r) / "checkpoints" / "last.pt", device="cpu") for name, r in runs.items()}
-    cols = 2 + len(models)
-    fig, axes = plt.subplots(len(idx), cols, figsize=(3.2 * cols, 1.05 * len(idx) + 0.4), squeeze=False)
-    for i, f in enumerate(idx):
+    rows = {"image": [], "lidar (inverse depth)": [], **{name: [] for name in models}}
+    for f in idx:
         img = read_frame(seq.frames[f])
         gt = read_gt_depth(seq.depth[f], seq.depth_scale)
         ok = (gt > 1e-3) & (gt < 80)
         inv_gt = 1 / gt[ok]
         lo, hi = np.percentile(inv_gt, [2, 98])
+        colour = lambda x: cm(np.clip((x - lo) / max(hi - lo, 1e-12), 0, 1))[..., :3]
+        rows["image"].append(img)
+        pts = img.astype(np.float64) * 0.35 / 255                     # the points, 3x3 pixels each, over the dimmed image
         ys, xs = np.nonzero(ok)
-        axes[i, 0].imshow(img)
-        axes[i, 1].imshow(img * 0.35 / 255 + 0.0)
-        axes[i, 1].scatter(xs, ys, c=inv_gt, s=0.15, cmap=cmap, vmin=lo, vmax=hi, linewidths=0)
-        titles = ["image", "lidar (inverse depth)"]
-        for j, (name, m) in enumerate(models.items()):
+        c = colour(inv_gt)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                pts[np.clip(ys + dy, 0, gt.shape[0] - 1), np.clip(xs + dx, 0, gt.shape[1] - 1)] = c
+        rows["lidar (inverse depth)"].append(pts)
+        for name, m in models.items():
             srcs = [read_frame(seq.frames[k]) for k in source_indices(f, len(seq), m.n_views)]
             D = predict_depth(m, img, (srcs[0] if m.n_views == 2 else srcs) if m.n_views > 1 else None)
             if D.shape != gt.shape: D = cv2.resize(D, gt.shape[::-1], interpolation=cv2.INTER_LINEAR)
             D = D * np.median(gt[ok]) / np.median(D[ok])
-            axes[i, 2 + j].imshow(1 / D, cmap=cmap, vmin=lo, vmax=hi)
-            titles.append(name)
-        for j, ax in enumerate(axes[i]):
-            ax.set_xticks([]); ax.set_yticks([])
-            if i == 0: ax.set_title(titles[j], fontsize=8)
-        axes[i, 0].set_ylabel(Path(str(seq.frames[f])).stem, fontsize=7)
-    fig.tight_layout(pad=0.2)
-    path = Path(path)
-    with atomic_path(path, suffix=".png") as tmp: fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return path
+            rows[name].append(colour(1 / D))
+    return panel_grid(rows, [Path(str(seq.frames[f])).stem for f in idx], path)
+
+# %% ../nbs/13_ablation.ipynb #a7e0c002
+def machine_info() -> dict:
+    """Where this process runs: `commit`, the short git hash of the checkout the package is imported from, with
+    `-dirty` when its tracked files have changes that are not committed (None outside a git checkout, or without git); `cpu`, the CPU model (/proc/cpuinfo's "model name", else `platform.processor()`,
+    else None); `cores`, `os.cpu_count()`."""
+    import platform
+    import epipolar_sfm
+    commit = None
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7", "--match", "no-tags"], cwd=Path(epipolar_sfm.__file__).resolve().parent,
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode == 0: commit = r.stdout.strip() or None
+    cpu = None
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip() or None
+                break
+    return dict(commit=commit, cpu=cpu or platform.processor() or None, cores=os.cpu_count())
+
+def study_command(preset: str, seeds=None, only=None, results=None, world_seed: int = 0, data=None, steps=None) -> str:
+    """The command that reproduces a study from nothing: `epipolar-sfm ablation --preset PRESET` with the `--seeds`,
+    `--only`, `--world-seed`, `--data` and `--steps` an invocation set, `--out runs/PRESET`, and `--results` relative to
+    the working directory when it lies inside it (else as given); quoted for a POSIX shell."""
+    import shlex
+    a = ["epipolar-sfm", "ablation", "--preset", preset]
+    if seeds is not None: a += ["--seeds", *map(str, seeds)]
+    if only is not None: a += ["--only", *only]
+    if world_seed: a += ["--world-seed", str(world_seed)]
+    if data is not None: a += ["--data", str(data)]
+    if steps is not None: a += ["--steps", str(steps)]
+    a += ["--out", f"runs/{preset}"]
+    if results is not None:
+        r = Path(results)
+        with contextlib.suppress(ValueError): r = r.resolve().relative_to(Path.cwd().resolve())
+        a += ["--results", str(r)]
+    return shlex.join(a)
+
+def _preset_name(preset) -> str | None:
+    "The name of `preset` in PRESETS (a name, or a Preset equal to one of them), else None."
+    if isinstance(preset, str): return preset if preset in PRESETS else None
+    return next((k for k, v in PRESETS.items() if v == preset), None)
+
+def _invocations(path: Path) -> list:
+    "The invocations recorded in the meta.json at `path` ([] when absent; one, rebuilt, from a meta.json without them)."
+    if not path.is_file(): return []
+    try: m = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e}); repair or remove it and rerun (finished runs are kept)") from None
+    if "invocations" in m: return list(m["invocations"])
+    if m.get("seconds") is None: return []
+    p = m.get("preset") or {}
+    return [dict(date=None, commit=None, cpu=None, threads=p.get("threads"), parallel=p.get("parallel"), cores=None,
+                 seconds=float(m["seconds"]), argv=m.get("command"))]
+
+def write_meta(folders, base: dict, command: str, seconds: float, argv: str | None, p: Preset) -> dict:
+    """Write the study's `meta.json` atomically into every folder of `folders` (its out folder, and its results folder
+    when there is one): `base` (preset, seeds, world seed), `command` (what reproduces the study from nothing),
+    `invocations` (those of the meta.json files already there, merged, in date order, and this one: `machine_info()`,
+    `p`'s torch threads per run and runs at a time, `seconds`, the literal command line `argv`) and `minutes` (the
+    invocations' seconds summed, over 60). Returns what it wrote."""
+    from datetime import datetime, timezone
+    folders = [Path(f) for f in folders]
+    seen, invs = set(), []
+    for f in folders:
+        for inv in _invocations(f / "meta.json"):
+            key = json.dumps(inv, sort_keys=True)
+            if key not in seen: seen.add(key); invs.append(inv)
+    invs.sort(key=lambda i: i.get("date") or "")                     # stable: undated ones first, in their order
+    m = machine_info()
+    invs.append(dict(date=datetime.now(timezone.utc).isoformat(timespec="seconds"), commit=m["commit"], cpu=m["cpu"],
+                     threads=int(p.threads), parallel=int(p.parallel), cores=m["cores"], seconds=float(seconds), argv=argv))
+    meta = {**base, "command": command, "invocations": invs,
+            "minutes": sum(float(i["seconds"]) for i in invs if i.get("seconds") is not None) / 60}
+    text = json.dumps(meta, indent=1) + "\n"
+    for f in folders:
+        f.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(f / "meta.json", text)
+    return meta
+
+
+# %% ../nbs/13_ablation.ipynb #a7e0c009
+_OWN_PRESET = "run_ablation with a Preset of its own"   # the tables' command when no named preset reproduces the study
+
+def _synthetic_budget(p: Preset, world_seed: int) -> str:
+    "The budget line of a synthetic study's tables."
+    hard = f" with {', '.join(f'{k}={v}' for k, v in p.world)}" if p.world else ""
+    return (f"synthetic world {world_seed}{hard} ({p.train_sequences}x{p.train_frames} training frames, {p.test_sequences}x"
+            f"{p.test_frames} held out, {p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}")
+
+def _real_budget(p: Preset, frames_name: str) -> str:
+    "The budget line of a real-frames study's tables (`frames_name`: the frame folder's name)."
+    return (f"{frames_name}: trained on frames {p.train_range[0]}-{p.train_range[1]}, scored on {p.test_range[0]}-{p.test_range[1]} "
+            f"({p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}, lr {p.lr}, "
+            f"{p.parallel} run{'s' if p.parallel > 1 else ''} at a time with {p.threads} torch thread{'s' if p.threads > 1 else ''} each")
+
+def _claims_note(budget: str, curves) -> str:
+    "The line above the claims table: the budget, and how many runs had flattened (where there are curves)."
+    flat = flattened_table(curves) if curves is not None and len(curves) else None
+    n_flat = "" if flat is None else f" {int(flat.flattened.sum())} of {len(flat)} runs had flattened (validation Abs Rel within 2% over their last fifth)."
+    return f"Paired by seed: {budget}; A − B of the held-out Abs Rel (negative: A better).{n_flat}"
+
+def preset_from_meta(d: dict) -> Preset:
+    "The `Preset` a meta.json's `preset` records (lists become tuples; fields it lacks take their defaults)."
+    names = {f.name for f in dataclasses.fields(Preset)}
+    tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v
+    return Preset(**{k: tup(v) for k, v in d.items() if k in names})
+
+def study_tables(folder) -> dict:
+    """The Markdown tables of a study's results folder, rendered from its results.csv, meta.json (preset, command),
+    curves.csv and pose.json without training: {file name: text}. A real-frames study gives `real_table.md` (the frame
+    folder named by the preset's `frames`); a synthetic one `ablation_table.md`, and `claims.md` where the folder has
+    curves.csv or claims.md."""
+    import pandas as pd
+    folder = Path(folder)
+    for f in ("results.csv", "meta.json"):
+        if not (folder / f).is_file(): raise FileNotFoundError(f"{folder / f}: a results folder of `epipolar-sfm ablation --results` has one")
+    meta = json.loads((folder / "meta.json").read_text())
+    p, command = preset_from_meta(meta.get("preset") or {}), meta.get("command") or _OWN_PRESET
+    df = pd.read_csv(folder / "results.csv")
+    rows = df.to_dict("records")
+    if p.frames is not None:
+        pose = json.loads((folder / "pose.json").read_text()) if (folder / "pose.json").is_file() else None
+        refined = any("refined on the test frames" in str(n) for n in df.name)
+        return {"real_table.md": real_markdown(summarize_runs(rows, extra=("train_minutes", "epi_share")), pose, command,
+                                               _real_budget(p, Path(p.frames).name), p.refine_steps if refined else None)}
+    budget = _synthetic_budget(p, int(meta.get("world_seed", 0)))
+    out = {"ablation_table.md": ablation_markdown(summarize_runs(rows), "synthetic-cpu", command, budget)}
+    if (folder / "curves.csv").is_file() or (folder / "claims.md").is_file():
+        cf = pd.read_csv(folder / "curves.csv") if (folder / "curves.csv").is_file() else None
+        out["claims.md"] = claims_markdown(paired_claims(rows, skip_empty=True), _claims_note(budget, cf))
+    return out
+
+def write_study_tables(folder) -> list:
+    "Write `study_tables(folder)` into `folder`, each file atomically; returns their paths."
+    return [atomic_write_text(Path(folder) / name, text) for name, text in study_tables(folder).items()]
 
 # %% ../nbs/13_ablation.ipynb #5fe83c0c
-def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command: str = "", progress: bool = True) -> dict:
+def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command: str = "", progress: bool = True,
+             argv: str | None = None) -> dict:
     """A real-frames preset (e.g. `kitti360-cpu`): prepare the data, train every entry of `p.study` with every seed
     (resumable), score the last checkpoints on the held-out frames against the lidar, train `final` on the odometry
     slice for the pose row, and write results.csv, summary.csv, real_table.md, lidar_depth.png, pose.json, meta.json."""
@@ -789,10 +960,7 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
     if rows:
         df = pd.DataFrame(rows)
         summary = summarize_runs(rows, extra=("train_minutes", "epi_share"))
-        budget = (f"{Path(src).name}: trained on frames {p.train_range[0]}-{p.train_range[1]}, scored on {test_frames} "
-                  f"({p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}, lr {p.lr}, "
-                  f"{p.parallel} run{'s' if p.parallel > 1 else ''} at a time with {p.threads} torch thread{'s' if p.threads > 1 else ''} each")
-        md = real_markdown(summary, pose, command or "epipolar-sfm ablation --preset kitti360-cpu", budget, k if ref else None)
+        md = real_markdown(summary, pose, command or _OWN_PRESET, _real_budget(p, Path(src).name), k if ref else None)
         with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
         with atomic_path(out / "summary.csv", suffix=".csv") as tmp: summary.to_csv(tmp, index=False)
         atomic_write_text(out / "real_table.md", md)
@@ -802,31 +970,36 @@ def run_real(out, p: Preset, seeds, data=None, only=None, results=None, command:
             if name != control and name not in firsts and not status.get(str(c.out)): firsts[name] = c.out
         lo, hi = p.test_range
         lidar_figure(firsts, src, (lo + 1, (lo + hi) // 2, hi - 1), out / "lidar_depth.png")
-        atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), command=command,
-                                                             seconds=res["seconds"]), indent=1) + "\n")
         if results is not None:
             results = Path(results); results.mkdir(parents=True, exist_ok=True)
-            for f in ("results.csv", "summary.csv", "real_table.md", "lidar_depth.png", "pose.json", "meta.json"):
+            for f in ("results.csv", "summary.csv", "real_table.md", "lidar_depth.png", "pose.json"):
                 if (out / f).exists(): shutil.copyfile(out / f, results / f)
+        write_meta([out] + ([results] if results is not None else []), dict(preset=dataclasses.asdict(p), seeds=list(seeds)),
+                   command, time.time() - t0, argv, p)
         res.update(summary=summary, table=md)
     return res
 
 # %% ../nbs/13_ablation.ipynb #4cdcc7ae
 def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
-                 only=None, results=None, command: str = "", progress: bool = True) -> dict:
+                 only=None, results=None, command: str = "", progress: bool = True, argv: str | None = None) -> dict:
     """The whole study: benchmark data, every run (resumable), evaluation, `results.csv`, `summary.csv`,
-    `ablation_table.md` and `depth_maps.png` under `out` (and copied to `results` when given)."""
+    `ablation_table.md`, `depth_maps.png` and `meta.json` under `out` (and copied to `results` when given). `command`:
+    what reproduces the study from nothing, for the tables and `meta.json` (default: `study_command` of a named
+    preset); `argv`: this invocation's literal command line, recorded in `meta.json`'s invocations."""
     Path(out).mkdir(parents=True, exist_ok=True)
     with folder_lock(out, "epipolar-sfm ablation"):      # one study per folder: a second one gets one line, exit 1
-        return _run_ablation(out, preset, seeds, world_seed, data, only, results, command, progress)
+        return _run_ablation(out, preset, seeds, world_seed, data, only, results, command, progress, argv)
 
 def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
-                 only=None, results=None, command: str = "", progress: bool = True) -> dict:
+                 only=None, results=None, command: str = "", progress: bool = True, argv: str | None = None) -> dict:
     "`run_ablation` inside its folder lock."
     if isinstance(preset, str) and preset not in PRESETS: raise ValueError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
     p = PRESETS[preset] if isinstance(preset, str) else preset
+    name = _preset_name(preset)
+    if not command and name is not None: command = study_command(name, seeds, only, results, world_seed, data)
     seeds = tuple(p.seeds if seeds is None else seeds)
-    if p.frames is not None: return run_real(out, p, seeds, data, only, results, command, progress)
+    if only is not None: study_jobs(seeds, only)         # an unknown --only entry is refused at once, with no data built
+    if p.frames is not None: return run_real(out, p, seeds, data, only, results, command, progress, argv)
     out = Path(out)
     t0 = time.time()
     val_root = None
@@ -855,10 +1028,8 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         import pandas as pd
         df = pd.DataFrame(rows)
         summary = summarize_runs(rows)
-        hard = f" with {', '.join(f'{k}={v}' for k, v in p.world)}" if p.world else ""
-        budget = (f"synthetic world {world_seed}{hard} ({p.train_sequences}x{p.train_frames} training frames, {p.test_sequences}x"
-                  f"{p.test_frames} held out, {p.size[1]}x{p.size[0]}), {p.steps} steps of batch {p.batch_size}, width {p.width}")
-        md = ablation_markdown(summary, "synthetic-cpu", command or f"epipolar-sfm ablation --preset synthetic-cpu", budget)
+        budget = _synthetic_budget(p, world_seed)
+        md = ablation_markdown(summary, "synthetic-cpu", command or _OWN_PRESET, budget)
         with atomic_path(out / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
         with atomic_path(out / "summary.csv", suffix=".csv") as tmp: summary.to_csv(tmp, index=False)
         atomic_write_text(out / "ablation_table.md", md)
@@ -874,20 +1045,18 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         folders = {}
         for j, c in zip(jobs, cfgs): folders.setdefault(j.name, []).append(c.out)
         cf = curves_frame(folders)
-        flat = flattened_table(cf) if len(cf) else None
         with atomic_path(out / "curves.csv", suffix=".csv") as tmp: cf.to_csv(tmp, index=False)
         if len(cf): learning_curves(cf, out / "learning_curves.png")
-        n_flat = "" if flat is None else f" {int(flat.flattened.sum())} of {len(flat)} runs had flattened (validation Abs Rel within 2% over their last fifth)."
-        claims_md = claims_markdown(claims, f"Paired by seed: {budget}; A − B of the held-out Abs Rel (negative: A better).{n_flat}")
+        claims_md = claims_markdown(claims, _claims_note(budget, cf))
         atomic_write_text(out / "claims.md", claims_md)
         md = md + "\n" + claims_md
-        atomic_write_text(out / "meta.json", json.dumps(dict(preset=dataclasses.asdict(p), seeds=list(seeds), world_seed=world_seed,
-                                                             command=command, seconds=res["seconds"]), indent=1) + "\n")
         if results is not None:
             results = Path(results); results.mkdir(parents=True, exist_ok=True)
-            for f in ("results.csv", "summary.csv", "ablation_table.md", "depth_maps.png", "meta.json", "claims.csv",
+            for f in ("results.csv", "summary.csv", "ablation_table.md", "depth_maps.png", "claims.csv",
                       "claims.md", "curves.csv", "learning_curves.png"):
                 if (out / f).exists(): shutil.copyfile(out / f, results / f)
+        write_meta([out] + ([results] if results is not None else []),
+                   dict(preset=dataclasses.asdict(p), seeds=list(seeds), world_seed=world_seed), command, time.time() - t0, argv, p)
         res.update(summary=summary, table=md)
     return res
 
@@ -909,8 +1078,11 @@ def cli_ablation(argv: list[str] | None = None) -> int:
     p = PRESETS[a.preset]
     if a.steps is not None: p = dataclasses.replace(p, steps=a.steps)
     if a.parallel is not None: p = dataclasses.replace(p, parallel=a.parallel)
-    cmd = "epipolar-sfm ablation " + " ".join(argv or [])
-    res = run_ablation(a.out, p, a.seeds, a.world_seed, a.data, a.only, a.results, cmd.strip(), progress=not a.no_progress)
+    import shlex
+    literal = "epipolar-sfm ablation " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = study_command(a.preset, a.seeds, a.only, a.results, a.world_seed, a.data, a.steps)
+    res = run_ablation(a.out, p, a.seeds, a.world_seed, a.data, a.only, a.results, command, progress=not a.no_progress,
+                       argv=literal.strip())
     if "table" in res: print(res["table"])
     print(f"{res['runs']} runs in {res['out']} ({res['seconds'] / 60:.1f} min)" + (f"; failed: {res['failed']}" if res["failed"] else ""))
     return 1 if res["failed"] else 0

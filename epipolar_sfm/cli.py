@@ -16,7 +16,7 @@ import torch
 
 # %% auto #0
 __all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'error_line', 'main', 'geometry_selfcheck',
-           'run_demo', 'cli_demo']
+           'demo_table_markdown', 'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -249,18 +249,27 @@ DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequ
                    width=0.25, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
 DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of both methods (see `losses`)
 
+def demo_table_markdown(rows: list, size, steps: int, batch_size: int, width: float) -> str:
+    "The demo's table (`depth_table.md`): its rows (method, the depth metrics, abs_rel_moving) under a caption that says the budget."
+    from epipolar_sfm.eval_depth import markdown_table
+    return (f"Held-out synthetic world, {size[1]}x{size[0]}, {steps} steps of batch {batch_size} per method "
+            f"(width {width}); Abs Rel etc. after per-image median scaling; `abs_rel_moving`: moving-car pixels only.\n\n"
+            + markdown_table(rows) + "\n")
+
 def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: int = 0, workers=1,
-             verbose: bool = True) -> dict:
+             verbose: bool = True, results=None, argv: str | None = None) -> dict:
     """The method end to end on built-in data: a synthetic training world and a held-out one, their five-point caches,
     `final` and `sfmlearner` trained for the same budget, both evaluated on the held-out world beside a constant-depth
-    prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`. Returns the numbers."""
+    prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`, and with `results` copies them and
+    `demo.json` there beside a `meta.json` (the preset, the seed, the command and this invocation's date, commit, CPU,
+    threads and seconds; `ablation.write_meta`). Returns the numbers."""
     import dataclasses as dc
     from pathlib import Path
     from epipolar_sfm.ablation import Preset, make_benchmark, make_validation_world, job_config, Job, run_jobs, depth_figure
     from epipolar_sfm.train import TrainConfig, resolve_precision
     from epipolar_sfm.core import atomic_path, atomic_write_text
     from epipolar_sfm.data import KittiOdometry
-    from epipolar_sfm.eval_depth import evaluate_depth, markdown_table
+    from epipolar_sfm.eval_depth import evaluate_depth
     from epipolar_sfm.fivepoint import load_essential_cache
     from epipolar_sfm.geometry import rotation_error, translation_direction_error
     say = print if verbose else (lambda *a, **k: None)
@@ -320,9 +329,7 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     import pandas as pd
     df = pd.DataFrame(rows)
     with atomic_path(out / "depth_table.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
-    md = (f"Held-out synthetic world, {p.size[1]}x{p.size[0]}, {steps} steps of batch {p.batch_size} per method "
-          f"(width {p.width}); Abs Rel etc. after per-image median scaling; `abs_rel_moving`: moving-car pixels only.\n\n"
-          + markdown_table(df.to_dict("records")) + "\n")
+    md = demo_table_markdown(df.to_dict("records"), p.size, steps, p.batch_size, p.width)
     atomic_write_text(out / "depth_table.md", md)
     fig = depth_figure({"sfmlearner": cfgs[1].out, "final": cfgs[0].out}, test_root, out / "depth_maps.png",
                        frames=tuple(np.linspace(2, p.test_frames - 3, 3).round().astype(int)))
@@ -330,6 +337,14 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     say("\n" + md)
     say(f"demo finished in {res['seconds'] / 60:.1f} min: {out / 'depth_table.md'}, {out / 'depth_table.csv'}, {fig}")
     atomic_write_text(out / "demo.json", json.dumps({k: v for k, v in res.items()}, indent=1, default=str) + "\n")
+    if results is not None:                       # one table, one invocation: an older meta.json there is replaced
+        import shutil
+        from epipolar_sfm.ablation import write_meta
+        results = Path(results); results.mkdir(parents=True, exist_ok=True)
+        for f in ("depth_table.csv", "depth_table.md", "depth_maps.png", "demo.json"): shutil.copyfile(out / f, results / f)
+        (results / "meta.json").unlink(missing_ok=True)
+        cmd = "epipolar-sfm demo" + (f" --seed {seed}" if seed else "") + (" --quick" if quick else "") + f" --results {results.as_posix()}"
+        write_meta([results], dict(preset=dc.asdict(p), seed=seed, minutes_asked=minutes), cmd, res["seconds"], argv, p)
     return res
 
 def cli_demo(argv: list[str] | None = None) -> int:
@@ -340,10 +355,13 @@ def cli_demo(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of training")
     p.add_argument("--workers", type=int, default=1, help="processes for rendering and the five-point cache")
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute) to check the install")
+    p.add_argument("--results", default=None, help="also copy the table, figure and demo.json here with a meta.json "
+                                                   "(provenance), e.g. results/demo")
     a = p.parse_args(argv)
     if a.minutes <= 0: p.error("--minutes: expected a positive number")
     res = geometry_selfcheck(verbose=True)
     print()
-    run_demo(a.out, a.minutes, a.quick, a.seed, a.workers)
+    run_demo(a.out, a.minutes, a.quick, a.seed, a.workers, results=a.results,
+             argv=" ".join(["epipolar-sfm", "demo", *(argv if argv is not None else sys.argv[1:])]))
     return 0 if res["ok"] else 1
 

@@ -9,6 +9,7 @@ import contextlib
 import errno
 import hashlib
 import os
+import secrets
 import socket
 import sys
 import tempfile
@@ -60,16 +61,31 @@ def check_tensor(x, name: str, spec: tuple, dims: dict | None = None, finite: bo
     return x
 
 # %% ../nbs/00_core.ipynb #ae729200
+def _new_temp_file(folder: Path, prefix: str, suffix: str) -> Path:
+    """Create a new empty file `folder/<prefix><8 random hex digits><suffix>` and return its path: what
+    `tempfile.mkstemp` does, with the mode of any file a user makes (0o666 less the umask) instead of 0o600."""
+    # The kernel takes the umask off the 0o666 given to os.open, as it does for every file a program creates, so the
+    # umask is never read here. Reading it to chmod a mkstemp file would mean setting it: os.umask returns the mask
+    # only by replacing it, for the whole process, and a file another thread (a DataLoader's, a logger's) created in
+    # that instant would get the stand-in mask; a mask read once at import would miss a later os.umask call.
+    flags = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = folder / f"{prefix}{secrets.token_hex(4)}{suffix}"
+        try: fd = os.open(tmp, flags, 0o666)
+        except FileExistsError: continue                # O_EXCL: never an existing file, as mkstemp
+        os.close(fd)
+        return tmp
+    raise FileExistsError(errno.EEXIST, "no unused name for a temporary file", str(folder / f"{prefix}*{suffix}"))
+
 @contextlib.contextmanager
 def atomic_path(path, suffix: str | None = None):
-    "Yield a temporary path next to `path`; on success move it onto `path` atomically, else delete it."
+    """Yield a temporary path next to `path` (an empty file, mode 0o666 less the umask); on success move it onto
+    `path` atomically, else delete it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=suffix if suffix is not None else path.suffix,
-                               dir=path.parent)
-    os.close(fd)
+    tmp = _new_temp_file(path.parent, "." + path.name + ".", suffix if suffix is not None else path.suffix)
     try:
-        yield Path(tmp)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError): os.unlink(tmp)

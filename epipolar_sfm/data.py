@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import importlib.resources
+import shutil
 import sys
 import traceback
 import warnings
@@ -23,22 +24,22 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, default_collate
 
-from .core import atomic_path, atomic_write_bytes, atomic_write_text
+from .core import atomic_path, atomic_write_bytes, atomic_write_text, fixture
 from .geometry import resize_intrinsics
 from .kitti import (_decode, image_header_size, image_size, load_velodyne, make_dir, odometry_camera, read_depth_png,
                                 read_frame, read_frames, read_odometry_calib, read_poses, read_raw_calib, velodyne_depth_map,
-                                writing)
+                                write_calib_file, writing)
 
 # %% auto #0
 __all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3', 'S4', 'MOTION_VERSION', 'STORE_VERSION',
            'FIVEPOINT_MAX_WIDTH', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size', 'KittiOdometry',
-           'split_lines', 'raw_training_frames', 'KittiRaw', 'SfMLearnerFolder', 'intrinsics_matrix', 'read_K_file',
-           'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K', 'flip_E',
-           'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan',
-           'stored_plan', 'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to', 'frame_store_dir',
-           'write_frame_store', 'open_frame_store', 'snippet_offsets', 'depth_partner', 'cache_candidates',
-           'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache', 'export_eigen_gt',
-           'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
+           'split_lines', 'raw_training_frames', 'KittiRaw', 'make_raw_tree', 'SfMLearnerFolder', 'intrinsics_matrix',
+           'read_K_file', 'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K',
+           'flip_E', 'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion', 'motion_path', 'sequence_motion',
+           'MotionPlan', 'stored_plan', 'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to',
+           'frame_store_dir', 'write_frame_store', 'open_frame_store', 'snippet_offsets', 'depth_partner',
+           'cache_candidates', 'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache',
+           'export_eigen_gt', 'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -187,6 +188,28 @@ class KittiRaw:
         "Sparse ground-truth depth (H, W) of one frame from its velodyne scan (Eigen protocol, `kitti.velodyne_depth_map`)."
         scan = seq.root / "velodyne_points" / "data" / f"{frame_id}.bin"
         return velodyne_depth_map(load_velodyne(scan), self.calib[seq.root.parent.name], seq.size, cam=int(seq.camera[-1]))
+
+# %% ../nbs/06_data.ipynb #fcec8481
+def make_raw_tree(root, n=6, hw=(375, 1242)) -> Path:
+    """A KITTI raw tree at `root` in the official layout, for tests: `2011_09_26/` with its calibration (the real files
+    when the `kitti_raw_calib` fixture is there), drives 0001 (frames 1.. are Eigen-Zhou training targets) and 0002
+    (an Eigen test scene) of `n` random `hw` = (H, W) PNG frames each, and one velodyne scan per drive."""
+    date = Path(root) / "2011_09_26"; date.mkdir(parents=True)
+    cal_fix = fixture("kitti_raw_calib", "2011_09_26")
+    if cal_fix is not None:
+        for f in cal_fix.iterdir(): shutil.copy(f, date / f.name)
+    else:
+        P2 = np.array([[721.5377, 0, 609.5593, 44.85728], [0, 721.5377, 172.854, 0.2163791], [0, 0, 1, 0.002745884]])
+        write_calib_file(date / "calib_cam_to_cam.txt", {"P_rect_00": np.c_[P2[:, :3], np.zeros(3)], "P_rect_02": P2,
+                                                          "R_rect_00": np.eye(3)})
+        write_calib_file(date / "calib_velo_to_cam.txt", {"R": np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]]), "T": np.array([0, -0.08, -0.27])})
+    rng = np.random.default_rng(0)
+    for drive in ("2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"):   # 0002 is an Eigen test scene
+        d = date / drive / "image_02" / "data"; d.mkdir(parents=True)
+        for i in range(n): cv2.imwrite(str(d / f"{i:010d}.png"), rng.integers(0, 255, (*hw, 3), dtype=np.uint8))
+        v = date / drive / "velodyne_points" / "data"; v.mkdir(parents=True)
+        rng.uniform([2, -10, -1.5, 0], [60, 10, 1, 1], (2000, 4)).astype(np.float32).tofile(v / f"{0:010d}.bin")
+    return Path(root)
 
 # %% ../nbs/06_data.ipynb #a0745e09
 class SfMLearnerFolder:
@@ -548,17 +571,20 @@ def store_size(size, scale_max: float = 1.15) -> tuple:
     return (int(math.ceil(H * f)), int(math.ceil(W * f)))
 
 def resize_frame_to(f, dst, hw, compression: int = 3) -> str | None:
-    """Write frame `f` resized (INTER_AREA) to `hw` = (H, W) as a PNG at `dst`, atomically. A frame that cannot be
-    read is written as an empty file (so that frame numbers stay aligned) and its error returned; None when written."""
+    """Write frame `f` resized (INTER_AREA) to `hw` = (H, W) as a PNG at `dst`, atomically; None when written. A frame
+    that cannot be read writes nothing: its error is returned."""
     try: img = read_frame(f)
     except (OSError, ValueError) as e:
-        with writing(dst): atomic_write_bytes(dst, b"")
         return str(e)
     small = cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
     ok, png = cv2.imencode(".png", np.ascontiguousarray(small[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
     if not ok: raise ValueError(f"{f}: OpenCV could not encode the resized frame as PNG")
     with writing(dst): atomic_write_bytes(dst, png.tobytes())
     return None
+
+def _is_empty(p: Path) -> bool:
+    try: return p.stat().st_size == 0
+    except FileNotFoundError: return False
 
 def frame_store_dir(seq: Sequence, size, scale_max: float = 1.15) -> Path:
     "The folder of `seq`'s frames resized for training at `size` (hidden, so no reader takes it for a sequence)."
@@ -568,8 +594,10 @@ def frame_store_dir(seq: Sequence, size, scale_max: float = 1.15) -> Path:
 def write_frame_store(seq: Sequence, size=(128, 416), scale_max: float = 1.15, progress: bool = True) -> Path:
     """Write every frame of `seq` once, resized (INTER_AREA) to `store_size(size)`, as PNG in `frame_store_dir`, so that
     training decodes small files instead of the originals (SfMLearner's data preparation does the same). Resumable;
-    `index.json`, written last, marks the store complete. An unreadable frame is written as an empty file (one
-    warning): the loader then tries the original, and skips the snippet if that fails too."""
+    `index.json`, written last, marks the store complete. A frame that cannot be read is left out (no file under its
+    name; one warning naming it); an empty file found in the store is written again from its original, or removed.
+    The loader reads a snippet with a frame missing from the store from the originals, and skips it with a warning
+    if a frame cannot be read there either."""
     from tqdm.auto import tqdm
     d = frame_store_dir(seq, size, scale_max)
     h, w = store_size(size, scale_max)
@@ -578,14 +606,18 @@ def write_frame_store(seq: Sequence, size=(128, 416), scale_max: float = 1.15, p
     doc = dict(version=STORE_VERSION, size=[h, w], image_size=list(seq.size), frames=_frame_names(seq), files=names)
     if index.is_file():
         with contextlib.suppress(OSError, ValueError):
-            if json.loads(index.read_text()) == doc: return d
+            if json.loads(index.read_text()) == doc and not any(_is_empty(d / n) for n in names): return d
     make_dir(d, "folder of resized frames")
     bad = []
     for f, name in zip(tqdm(seq.frames, desc=f"resize {seq.name}", disable=not progress, unit="frame"), names):
-        if (d / name).exists(): continue
-        err = resize_frame_to(f, d / name, (h, w), compression=1)       # fast to decode: training reads them all the time
-        if err: bad.append(f"{f} ({err})")
-    if bad: warnings.warn(f"{len(bad)} frame(s) of {seq.name} could not be read, e.g. {bad[0]}; their snippets will be skipped")
+        dst = d / name
+        if dst.is_file() and not _is_empty(dst): continue               # written by an earlier, interrupted run
+        err = resize_frame_to(f, dst, (h, w), compression=1)            # fast to decode: training reads them all the time
+        if err:
+            bad.append(err)
+            with contextlib.suppress(FileNotFoundError): dst.unlink()    # an empty file under its name: gone too
+    if bad: warnings.warn(f"{len(bad)} frame(s) of {seq.name} could not be read and are left out of the resized frames "
+                          f"in {d}, e.g. {bad[0]}; training skips their snippets")
     with writing(index): atomic_write_text(index, json.dumps(doc) + "\n")
     return d
 
@@ -645,7 +677,8 @@ class SnippetDataset(Dataset):
     where E_ok is False; the pose prior of `losses.pose_prior_loss`), flipped with the snippet like E.
     `color_prob` (with `augment`): the probability of a `color_jitter` of the snippet, returned as `tgt_in` and
     `srcs_in` (the networks' inputs) beside the unchanged `tgt` and `srcs` (the loss's); 0: no such keys.
-    A frame that cannot be read makes its sample None with a warning; `collate_snippets` drops it."""
+    A frame that cannot be read (from the store, then from the originals) makes its sample None with a warning
+    naming the file; `collate_snippets` drops it."""
     def __init__(self, sequences, n_frames: int = 3, size=(128, 416), targets: dict | None = None,
                  cache="auto", cache_size="auto", augment: bool = False, scale_range=(1.0, 1.15), flip_prob: float = 0.5,
                  motion: MotionPlan | None | str = "auto", store: bool = True, color_prob: float = 0.0):
@@ -738,7 +771,7 @@ class SnippetDataset(Dataset):
         if st is not None:
             files, K = st
             try: return read_frames([files[j] for j in idx]), K
-            except (OSError, ValueError): pass              # an empty placeholder: try the originals
+            except (OSError, ValueError): pass              # left out of the store, or damaged: the originals
         return read_frames([seq.frames[j] for j in idx]), seq.K
 
     def __getitem__(self, n):
@@ -895,7 +928,9 @@ def write_resized(seq: Sequence, out_dir, size=(128, 416), progress: bool = True
         dst = d / "image_2" / f"{i:06d}.png"
         if dst.exists() and dst.stat().st_size > 0: continue
         err = resize_frame_to(f, dst, (H, W))
-        if err: warnings.warn(f"{f}: cannot be read ({err}); written as an empty {dst.name}, its snippets will be skipped")
+        if err:                                     # a file per pose: an empty one, whose snippets the loader skips
+            with writing(dst): atomic_write_bytes(dst, b"")
+            warnings.warn(f"{f}: cannot be read ({err}); written as an empty {dst.name}, its snippets will be skipped")
     return KittiOdometry(out_dir, sequences=[d.name]).sequences[0]
 
 FAIL_REMEDY = {

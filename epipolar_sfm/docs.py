@@ -15,7 +15,7 @@ from .core import atomic_write_text, repo_root
 
 # %% auto #0
 __all__ = ['process_notebook', 'notebook_to_markdown', 'build_readme', 'readme_links', 'cli_readme', 'quarto_attrs',
-           'quarto_markdown', 'quarto_html', 'doc_pages', 'build_docs', 'cli_docs']
+           'quarto_markdown', 'quarto_html', 'doc_pages', 'pandoc_id', 'heading_ids', 'build_docs', 'cli_docs']
 
 # %% ../nbs/11_docs.ipynb #9c13cb5c
 _directive = re.compile(r"^\s*#\|\s*([\w-]+)\s*:\s*(.*?)\s*$")
@@ -357,6 +357,25 @@ document.querySelectorAll(".math").forEach(function (el) {{
 </html>
 """
 
+# %% ../nbs/11_docs.ipynb #a7e3c1d3
+_heading = re.compile(r'(<h[1-6]\b[^>]*\bid=")([^"]+)(")')
+
+def pandoc_id(text: str) -> str:
+    "pandoc's (and Quarto's) automatic identifier of a heading: lowercase, only letters, digits, `_-.`, from the first letter on."
+    from html import unescape
+    s = re.sub(r"\s+", "-", unescape(text).strip().lower())
+    s = "".join(ch for ch in s if ch.isalnum() or ch in "_-.")
+    return re.sub(r"^[^a-z\u00c0-\uffff]+", "", s) or "section"
+
+def heading_ids(html: str) -> str:
+    "The ids of the headings in `html` made `pandoc_id`s, and the links to them (`href=\"#old\"`) with them."
+    ids = {}
+    def sub(m):
+        new = pandoc_id(m.group(2)); ids[m.group(2)] = new
+        return m.group(1) + new + m.group(3)
+    html = _heading.sub(sub, html)
+    return re.sub(r'href="#([^"]+)"', lambda m: f'href="#{ids.get(m.group(1), m.group(1))}"', html)
+
 # %% ../nbs/11_docs.ipynb #671cfe2d
 def _stylesheet(assets: Path) -> str:
     "The one stylesheet of the pages: docs.css and Pygments' colours for code."
@@ -415,7 +434,7 @@ def build_docs(root=None, out=None) -> list:
                if k + 1 < len(rendered) else "")
         html = _page.format(title=escape(title), desc=escape(desc), lib=escape(lib), up="../" * page.count("/"),
                             home=link(rendered[0][0]), nav="\n".join(nav), pager=prev + nxt,
-                            body=_local_links(body, page, site, names, source))
+                            body=_local_links(heading_ids(body), page, site, names, source))
         written.append(_write(out / page, html))
     for old in out.rglob("*.html"):                # pages of notebooks that were renamed or removed since the last build
         if old not in written and '<meta name="generator" content="epipolar-sfm docs">' in old.read_text(errors="replace"):

@@ -199,12 +199,18 @@ def _truncated(data: bytes) -> str:
     return ""
 
 def _decode(path: Path, what: str = "image") -> np.ndarray:
-    "Decode an image file as stored (IMREAD_UNCHANGED); FileNotFoundError / ValueError naming the file."
+    """Decode an image file as stored (IMREAD_UNCHANGED); FileNotFoundError / ValueError naming the file and why
+    (empty, truncated, or not decodable), never a `cv2.error`."""
     if not path.is_file(): raise FileNotFoundError(f"{path}: {what} not found")
     data = path.read_bytes()
-    why = _truncated(data)
-    img = None if why else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None: raise ValueError(f"{path}: not a readable {what} ({why or 'corrupt or not an image'})")
+    why = "empty file: 0 bytes" if not data else _truncated(data)
+    img = None
+    if not why:
+        try: img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as e: why = f"OpenCV: {' '.join(str(e).split())[:160]}"
+    if img is None:
+        why = why or f"corrupt or not an image: OpenCV cannot decode its {len(data)} bytes"
+        raise ValueError(f"{path}: not a readable {what} ({why})")
     return img
 
 def read_depth_png(path) -> np.ndarray:

@@ -18,16 +18,29 @@ def test_help_lists_every_command():
 
 
 def test_demo_runs_and_passes(tmp_path):
-    r = run("demo", "--quick", "--out", str(tmp_path / "demo"))
+    import json
+    import pandas as pd
+    from epipolar_sfm.cli import demo_table_markdown
+    out, res_dir = tmp_path / "demo", tmp_path / "res"
+    r = run("demo", "--quick", "--out", str(out), "--results", str(res_dir))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "PASSED" in r.stdout
-    import json
-    res = json.loads((tmp_path / "demo" / "demo.json").read_text())
-    assert res["pairs_ok"] > 0 and res["steps"] == 3
-    assert (tmp_path / "demo" / "data" / "world-0-train" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
-    table = (tmp_path / "demo" / "depth_table.md").read_text()
+    res = json.loads((out / "demo.json").read_text())
+    assert res["steps"] == 3 and res["pairs_ok"] >= 0.9 * res["pairs"] and res["tdir_err_deg"] < 5, res
+    assert [row["method"] for row in res["table"]] == ["final", "sfmlearner", "constant depth"], res["table"]
+    assert (out / "data" / "world-0-train" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
+    table = (out / "depth_table.md").read_text()
     for row in ("| final |", "| sfmlearner |", "| constant depth |"): assert row in table, table
-    assert (tmp_path / "demo" / "depth_maps.png").stat().st_size > 1000
+    assert (out / "depth_maps.png").stat().st_size > 1000
+    # --results: the same files, and meta.json says how they were made; the table is its CSV under the demo's caption
+    for f in ("depth_table.md", "depth_table.csv", "depth_maps.png", "demo.json"):
+        assert (res_dir / f).read_bytes() == (out / f).read_bytes(), f
+    meta = json.loads((res_dir / "meta.json").read_text())
+    assert len(meta["invocations"]) == 1 and abs(meta["minutes"] - res["seconds"] / 60) < 1e-6, meta
+    assert meta["command"].startswith("epipolar-sfm demo --quick") and meta["preset"]["steps"] == res["steps"], meta
+    assert (res_dir / "depth_table.md").read_text() == demo_table_markdown(
+        pd.read_csv(res_dir / "depth_table.csv").to_dict("records"), meta["preset"]["size"], res["steps"],
+        meta["preset"]["batch_size"], meta["preset"]["width"])
 
 
 def test_unknown_command_is_a_clear_error():

@@ -185,7 +185,7 @@ def reference_eval(preds, depths, scale, select, crop=None, min_depth=1e-3, max_
         t = np.maximum(g / p, p / g)
         return dict(abs_rel=np.mean(np.abs(g - p) / g), sq_rel=np.mean((g - p) ** 2 / g), rmse=np.sqrt(np.mean((g - p) ** 2)),
                     rmse_log=np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)),
-                    a1=np.mean(t < 1.25), a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3))
+                    a1=np.mean(t < 1.25), a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3), n_pixels=g.size)
 
     rows, const, missing = [], [], 0
     for i in select:
@@ -214,15 +214,39 @@ def reference_eval(preds, depths, scale, select, crop=None, min_depth=1e-3, max_
     return mean(rows), mean(const), rows, missing
 
 
-def rel_diffs(r, ref, cap=None):
-    "Relative differences of every measure (model, constant, per image) between evaluate_depth's result and the reference."
+# evaluate_depth predicts the frames in batches and resizes in float32; the reference predicts one frame at a time and
+# resizes in float64. The depths agree to float32 rounding: a few 1e-7 relative (another convolution blocking per batch
+# size, another SIMD width per CPU). A continuous measure moves by at most (1 + m) / m times that (Abs Rel m ~ 0.5 for
+# an untrained net: 3x): RTOL = 1e-5 leaves a margin of 10. A threshold measure (delta < 1.25^k) counts pixels: one
+# whose ratio lies within that rounding of the threshold may fall on either side and moves its image's share by
+# 1 / n_pixels (expected well under one such pixel per image); FLIPS of them are allowed per image, and a mean over
+# images moves by at most FLIPS / (its smallest n_pixels).
+CONTINUOUS, THRESHOLD = ("abs_rel", "sq_rel", "rmse", "rmse_log"), ("a1", "a2", "a3")
+RTOL, FLIPS = 1e-5, 2
+
+
+def check_against(r, ref, cap=None) -> float:
+    """Every measure (model, constant, per image) of evaluate_depth's result `r` against the reference `ref`: the
+    continuous ones within RTOL, the threshold ones within FLIPS pixels. Returns the largest relative difference."""
     model, const, rows, missing = ref
     res = r if cap is None else r["caps"][cap]
     assert res["n_images"] == len(rows)
     if cap is None: assert r["n_missing_gt"] == missing
-    pairs = [(res["model"][k], model[k]) for k in MEASURES] + [(res["constant"][k], const[k]) for k in MEASURES]
-    if cap is None: pairs += [(a[k], b[k]) for a, b in zip(r["per_image"], rows, strict=True) for k in MEASURES]
-    return [abs(a - b) / max(abs(b), 1e-12) for a, b in pairs]
+    n_min = min(row["n_pixels"] for row in rows)
+    groups = [("model", res["model"], model, n_min), ("constant", res["constant"], const, n_min)]
+    if cap is None:
+        assert [a["n_pixels"] for a in r["per_image"]] == [b["n_pixels"] for b in rows]
+        groups += [(f"image {i}", a, b, b["n_pixels"]) for i, (a, b) in enumerate(zip(r["per_image"], rows, strict=True))]
+    worst = 0.0
+    for what, a, b, n in groups:
+        for k in CONTINUOUS:
+            rel = abs(a[k] - b[k]) / max(abs(b[k]), 1e-12)
+            assert rel < RTOL, (what, k, a[k], b[k])
+            worst = max(worst, rel)
+        for k in THRESHOLD:
+            assert abs(a[k] - b[k]) <= FLIPS / n + 1e-12, (what, k, a[k], b[k], n)
+            worst = max(worst, abs(a[k] - b[k]) / max(abs(b[k]), 1e-12))
+    return worst
 
 
 @pytest.fixture(scope="module")
@@ -304,13 +328,12 @@ def test_kitti360_held_out_frames_match_a_float64_reimplementation(tiny_ckpt):
     assert all(20000 < row["n_pixels"] < 40000 for row in r["per_image"])      # sparse lidar: ~25k of 530k pixels
     assert set(r["caps"]) == {"80", "50"}
     preds = reference_predictions(model, seq.frames, held_out)
-    d = rel_diffs(r, reference_eval(preds, seq.depth, 256.0, held_out))
-    d += rel_diffs(r, reference_eval(preds, seq.depth, 256.0, held_out, max_depth=50.0), cap="50")
+    d = [check_against(r, reference_eval(preds, seq.depth, 256.0, held_out))]
+    d.append(check_against(r, reference_eval(preds, seq.depth, 256.0, held_out, max_depth=50.0), cap="50"))
     rg = evaluate_depth(model, root, frames=[f"{n:010d}" for n in range(3035, 3050)], crop="garg", median_scaling=False,
                         extra_caps=(), cache=False)
-    d += rel_diffs(rg, reference_eval(preds, seq.depth, 256.0, held_out, crop="garg", median_scaling=False))
+    d.append(check_against(rg, reference_eval(preds, seq.depth, 256.0, held_out, crop="garg", median_scaling=False)))
     print(f"kitti360 3035-3049: max relative difference {max(d):.2e}")
-    assert max(d) < 1e-6
 
 
 def test_fabricated_kitti_format_folder_matches_a_float64_reimplementation(tiny_ckpt, own_folder):
@@ -321,15 +344,14 @@ def test_fabricated_kitti_format_folder_matches_a_float64_reimplementation(tiny_
     r = evaluate_depth(model, own_folder, cache=False, batch_size=3)
     assert (r["n_images"], r["n_missing_gt"], r["n_empty"]) == (7, 1, 0)
     preds = reference_predictions(model, seq.frames, range(8))
-    d = rel_diffs(r, reference_eval(preds, seq.depth, 256.0, range(8)))
+    d = [check_against(r, reference_eval(preds, seq.depth, 256.0, range(8)))]
     r2 = evaluate_depth(model, own_folder, frames="0-1,4-7", crop="garg", min_depth=1.0, max_depth=40.0, extra_caps=(),
                         cache=False)
     assert (r2["n_images"], r2["n_missing_gt"]) == (5, 1)
     assert min(row["n_pixels"] for row in r2["per_image"]) > 300
-    d += rel_diffs(r2, reference_eval(preds, seq.depth, 256.0, [0, 1, 4, 5, 6, 7], crop="garg",
-                                      min_depth=1.0, max_depth=40.0))
+    d.append(check_against(r2, reference_eval(preds, seq.depth, 256.0, [0, 1, 4, 5, 6, 7], crop="garg",
+                                               min_depth=1.0, max_depth=40.0)))
     print(f"fabricated KITTI-format folder: max relative difference {max(d):.2e}")
-    assert max(d) < 1e-6
 
 
 def test_tum_rgbd_folder_matches_a_float64_reimplementation(tiny_ckpt, tum_folder):
@@ -339,10 +361,9 @@ def test_tum_rgbd_folder_matches_a_float64_reimplementation(tiny_ckpt, tum_folde
     assert seq.depth_scale == 5000.0 and [p is None for p in seq.depth] == [False] * 3 + [True] + [False] * 2
     r = evaluate_depth(model, tum_folder, max_depth=10.0, extra_caps=(), cache=False)
     assert (r["n_images"], r["n_missing_gt"], r["settings"]["depth_scale"]) == (5, 1, [5000.0])
-    d = rel_diffs(r, reference_eval(reference_predictions(model, seq.frames, range(6)), seq.depth, 5000.0, range(6),
-                                    max_depth=10.0))
+    d = [check_against(r, reference_eval(reference_predictions(model, seq.frames, range(6)), seq.depth, 5000.0, range(6),
+                                         max_depth=10.0))]
     print(f"TUM RGB-D folder: max relative difference {max(d):.2e}")
-    assert max(d) < 1e-6
     # a wrong scale changes the metric depths; median scaling makes the relative measures immune, the caps do not
     r1000 = evaluate_depth(model, tum_folder, max_depth=10.0, extra_caps=(), depth_scale=1000, cache=False)
     assert r1000["settings"]["depth_scale"] == [1000.0] and r1000["model"]["rmse"] != r["model"]["rmse"]

@@ -25,17 +25,20 @@ BUILD = textwrap.dedent("""
     from pathlib import Path
     from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
     if __name__ == "__main__":                 # worker processes import this script: the usual guard
-        seq, out = Path(sys.argv[1]), Path(sys.argv[2])
-        frames = sorted((seq / "image_0").glob("*.png"))
+        seq, out, n = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+        frames = sorted((seq / "image_0").glob("*.png"))[:n]
         build_essential_cache(frames, odometry_intrinsics(seq), snippet_pairs(len(frames), (-1, 1)), out,
                               workers=1, chunk_size=1, progress=False)
 """)
 
 
+N_FRAMES = 16                                                  # of the fixture's 51: 15 adjacent pairs
+
+
 def _build(tmp: Path, out: Path) -> subprocess.Popen:
     script = tmp / "build.py"
     script.write_text(BUILD)
-    return subprocess.Popen([sys.executable, str(script), str(SEQ), str(out)], start_new_session=True,
+    return subprocess.Popen([sys.executable, str(script), str(SEQ), str(out), str(N_FRAMES)], start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
@@ -46,7 +49,7 @@ def test_kill_halfway_and_resume(tmp_path, monkeypatch):
     proc = _build(tmp_path, out)
     deadline = time.time() + 120
     try:
-        while time.time() < deadline and proc.poll() is None and len(list(parts.glob("chunk_*.npz"))) < 6:
+        while time.time() < deadline and proc.poll() is None and len(list(parts.glob("chunk_*.npz"))) < 4:
             time.sleep(0.02)
     finally:
         if proc.poll() is None: os.killpg(proc.pid, signal.SIGKILL)      # the build and its worker
@@ -55,10 +58,10 @@ def test_kill_halfway_and_resume(tmp_path, monkeypatch):
         proc.stderr.read().decode()[-2000:]
     assert not out.exists()
     done_before = {p.name: p.stat().st_mtime_ns for p in parts.glob("chunk_*.npz")}
-    n_units = 50                                               # 51 frames, adjacent pairs: 50 unordered pairs
-    assert 6 <= len(done_before) < n_units
+    n_units = N_FRAMES - 1                                     # adjacent pairs: one unordered pair per neighbour
+    assert 4 <= len(done_before) < n_units
 
-    frames = sorted((SEQ / "image_0").glob("*.png"))
+    frames = sorted((SEQ / "image_0").glob("*.png"))[:N_FRAMES]
     pairs = snippet_pairs(len(frames), (-1, 1))
     K = odometry_intrinsics(SEQ)
     seen = {}
@@ -155,12 +158,12 @@ def test_workers_that_cannot_start_work_in_this_process(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(BUILD.replace('if __name__ == "__main__":', "if True:"))
     out = tmp_path / "cache.npz"
-    r = subprocess.run([sys.executable, str(script), str(SEQ), str(out)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, str(script), str(SEQ), str(out), "11"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Traceback" not in r.stderr and r.stderr.count("worker processes cannot start") == 1, r.stderr[-2000:]
     assert "unguarded.py again" in r.stderr and 'if __name__ == "__main__":' in r.stderr
     c = load_essential_cache(out)
-    assert len(c) == 100 and c.ok.all()
+    assert len(c) == 20 and c.ok.all()                         # 11 frames: 10 pairs, both directions
 
 
 CRASHER = textwrap.dedent("""

@@ -36,7 +36,9 @@ def test_ssim_matches_numpy():
     x = rng.random((3, 11, 13))
     y = np.clip(x + 0.2 * rng.standard_normal(x.shape), 0, 1)
     got = ssim(torch.tensor(x, dtype=torch.float32)[None], torch.tensor(y, dtype=torch.float32)[None])[0]
-    np.testing.assert_allclose(got.double().numpy(), np_ssim(x, y), atol=1e-5)
+    # float32 variances as E[x^2] - mu^2 carry ~4 x 2^-24 absolute error, divided by sigma_x^2 + sigma_y^2 + C2
+    # (> 0.01 in these windows): below 1e-4
+    np.testing.assert_allclose(got.double().numpy(), np_ssim(x, y), atol=1e-4)
 
 
 def shifted_snippet(B=2, H=48, W=96, shift=2, seed=0):
@@ -87,7 +89,10 @@ def test_perfect_reconstruction_is_zero():
     for name, cfg in LOSS_VARIANTS.items():
         E0 = torch.zeros(B, 2, 3, 3)
         tot, terms = total_loss(tgt, [tgt, tgt], [d, d], I4, K, E0, None, cfg)
-        assert abs(tot.item()) < 1e-5, name
+        # the identity warp returns each pixel within a few float32 ulp of its grid position (ulp 7.6e-6 px at
+        # coordinates below 128); bilinear sampling turns 4 ulp into 2 x 3e-5 x 0.26 (the texture's largest neighbour
+        # difference) per pixel, x 4 scales x 2 sources: 1.3e-4, SSIM's rounding on top: below 2e-4
+        assert abs(tot.item()) < 2e-4, name
 
 
 def test_hand_computed_terms():

@@ -24,7 +24,11 @@ def recipe() -> list:
     return [l.split("#")[0].strip() for l in block.splitlines() if l.strip() and not l.startswith("#")]
 
 
-def test_own_frames_recipe_on_footage_with_a_stop(tmp_path):
+@pytest.fixture(scope="module")
+def own_frames_run(tmp_path_factory):
+    """The recipe's commands run as written in a fresh folder on the footage with a stop: (folder, the output of each
+    command). Its runs/mine is the run that the refinement recipe below goes on from."""
+    tmp_path = tmp_path_factory.mktemp("own_frames")
     frames = tmp_path / "my_frames"; (frames / "depth").mkdir(parents=True)
     order = list(range(3030, 3035)) + [3034] * 20 + list(range(3035, 3040))      # frames 4-24 stand still: longer than
     # the farthest source (--max-stride 8) on both sides, so the middle of the stop cannot be bridged
@@ -51,7 +55,11 @@ def test_own_frames_recipe_on_footage_with_a_stop(tmp_path):
                            timeout=600)
         assert r.returncode == 0, (line, r.stdout[-2000:], r.stderr[-2000:])
         outs.append(r.stdout + r.stderr)
-    prep, train, pred, ev = outs
+    return tmp_path, outs
+
+
+def test_own_frames_recipe_on_footage_with_a_stop(own_frames_run):
+    tmp_path, (prep, train, pred, ev) = own_frames_run
     # the stop is measured and its snippets are left out, and both prepare and train say how many and why
     m = re.search(r"(\d+) of (\d+) snippets used; left out: static camera x(\d+)", prep)
     assert m and int(m.group(3)) >= 1 and int(m.group(1)) + int(m.group(3)) == int(m.group(2)), prep
@@ -74,16 +82,13 @@ def _cli(argv, cwd):
     return r.stdout + r.stderr
 
 
-def test_readme_refine_recipe_on_frames_the_run_has_not_seen(tmp_path):
-    """A tiny run on KITTI-360 frames 3000-3009 as runs/mine, then the README's refinement commands, as written, on
-    frames 3035-3044 (smoke flags: 64x208, 2 steps): the refined run starts from runs/mine and predicts depth."""
+def test_readme_refine_recipe_on_frames_the_run_has_not_seen(own_frames_run):
+    """The README's refinement commands, as written, on KITTI-360 frames 3040-3049 (smoke flags: 64x208, 2 steps), from
+    the runs/mine of the own-frames recipe (frames 3030-3039): the refined run starts from runs/mine and predicts depth."""
+    tmp_path, _ = own_frames_run
     fx, fy, cx, cy = (K360 / "K.txt").read_text().split()
-    for name, rng in (("my_frames", range(3000, 3010)), ("new_frames", range(3035, 3045))):
-        (tmp_path / name).mkdir()
-        for f in rng: shutil.copy(K360 / "frames" / f"000000{f}.png", tmp_path / name / f"000000{f}.png")
-    _cli(["prepare", "my_frames", "--K", fx, fy, cx, cy, "--size", "64", "208", "--workers", "0", "--no-progress"], tmp_path)
-    _cli(["train", "--data", "my_frames", "--out", "runs/mine", "--size", "64", "208", "--steps", "2", "--net", "width=0.125",
-          "--workers", "0", "--no-progress", "--tensorboard", "off"], tmp_path)
+    (tmp_path / "new_frames").mkdir()
+    for f in range(3040, 3050): shutil.copy(K360 / "frames" / f"000000{f}.png", tmp_path / "new_frames" / f"000000{f}.png")
     lines = refine_recipe()
     assert [l.split()[1] for l in lines] == ["prepare", "refine", "predict"], lines
     for line in lines:

@@ -1,6 +1,8 @@
-"""The README's KITTI recipe, command by command as written, on a fabricated KITTI raw tree (the real 2011_09_26
-calibration, random frames, random velodyne scans) and the real odometry slice; only smoke-size flags are appended
-(2 steps of a narrow network) and the odometry sequence is the fixture's (06)."""
+"""The README's KITTI recipe. By default each command as written goes through its subcommand's own argument parser
+(every flag and value it uses exists); the slow test (pytest -m slow) runs the commands, as written, on a fabricated
+KITTI raw tree (the real 2011_09_26 calibration, random frames, random velodyne scans) and the real odometry slice;
+only smoke-size flags are appended (2 steps of a narrow network) and the odometry sequence is the fixture's (06)."""
+import argparse
 import os
 import re
 import shlex
@@ -43,13 +45,37 @@ def make_raw(root: Path):
             rng.uniform([2, -10, -1.5, 0], [60, 10, 1, 1], (4000, 4)).astype(np.float32).tofile(v / f"{i:010d}.bin")
 
 
+STAGES = ["prepare", "train", "train", "eval-depth", "prepare", "eval-pose", "tables", "ablation"]
+
+
+class _Parsed(Exception):
+    "Raised by argparse.ArgumentParser.parse_args (patched) with the namespace: the command is parsed, nothing runs."
+
+
+def test_the_kitti_recipe_parses_as_written(monkeypatch):
+    from epipolar_sfm import cli
+    parse = argparse.ArgumentParser.parse_args
+    def parse_and_stop(self, args=None, namespace=None): raise _Parsed(parse(self, args, namespace))
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_and_stop)
+    cmds = recipe()
+    assert [c.split()[1] for c in cmds] == STAGES
+    for c in cmds:
+        argv = shlex.split(c.replace("$KITTI_RAW", "/data/kitti_raw").replace("$KITTI_ODOM", "/data/kitti_odometry"))[1:]
+        with pytest.raises(_Parsed) as got: cli._resolve(argv[0])(argv[1:])
+        ns = vars(got.value.args[0])
+        assert ns, c
+        if argv[0] == "eval-pose": assert ns["sequences"] == ["09", "10"], ns
+        if argv[0] == "ablation": assert ns["preset"] == "kitti", ns
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(CALIB is None or ODO is None, reason="shared KITTI fixtures absent")
 def test_the_kitti_recipe_runs_as_written(tmp_path):
     make_raw(tmp_path / "kitti_raw")
     shutil.copytree(ODO, tmp_path / "kitti_odometry")
     env = dict(os.environ, KITTI_RAW=str(tmp_path / "kitti_raw"), KITTI_ODOM=str(tmp_path / "kitti_odometry"), OMP_NUM_THREADS="1")
     cmds = recipe()
-    assert [c.split()[1] for c in cmds] == ["prepare", "train", "train", "eval-depth", "prepare", "eval-pose", "tables", "ablation"]
+    assert [c.split()[1] for c in cmds] == STAGES
     for c in cmds:
         argv = shlex.split(os.path.expandvars(c.replace("$KITTI_RAW", env["KITTI_RAW"]).replace("$KITTI_ODOM", env["KITTI_ODOM"])))
         sub = argv[1]

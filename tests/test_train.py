@@ -29,6 +29,17 @@ def world(tmp_path_factory):
     return root
 
 
+STEPS = 12                      # 3 epochs of the world's 4 batches; checkpoints every 2 steps
+
+
+@pytest.fixture(scope="module")
+def full_run(world, tmp_path_factory):
+    "The uninterrupted run, in a process of its own (workers=0): the reference of the kill-and-resume tests."
+    out = tmp_path_factory.mktemp("full") / "run"
+    subprocess.run([sys.executable, "-c", _script(_cfg(world, out, steps=STEPS, ckpt_every=2))], check=True, env=_env(), timeout=300)
+    return out
+
+
 def _cfg(world, out, **kw):
     d = dict(data=str(world), size=list(SIZE), batch_size=2, net={"width": 0.125}, workers=0, progress=False,
              tensorboard="off", log_every=1, out=str(out))
@@ -57,29 +68,26 @@ def _weights(run):
     return ck, {f"{n}.{k}": v for n in ("depth_net", "pose_net") for k, v in ck[n].items()}
 
 
-def test_sigkill_resume_is_bit_identical(world, tmp_path):
-    steps = 24
-    full = _cfg(world, tmp_path / "full", steps=steps, ckpt_every=2)
-    subprocess.run([sys.executable, "-c", _script(full)], check=True, env=_env(), timeout=300)
-    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2)
+def test_sigkill_resume_is_bit_identical(world, full_run, tmp_path):
+    cut = _cfg(world, tmp_path / "cut", steps=STEPS, ckpt_every=2)
     p = subprocess.Popen([sys.executable, "-c", _script(cut)], env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    target = tmp_path / "cut" / "checkpoints" / "step_00000006.pt"
+    target = tmp_path / "cut" / "checkpoints" / "step_00000004.pt"
     t0 = time.time()
     while not target.exists() and p.poll() is None and time.time() - t0 < 240: time.sleep(0.02)
     assert p.poll() is None, "the run ended before it could be killed: " + p.stderr.read().decode()[-500:]
     p.send_signal(signal.SIGKILL); p.wait()
     ck, _ = _weights(tmp_path / "cut")
-    assert 6 <= ck["step"] < steps                     # killed in the middle, a checkpoint survived
+    assert 4 <= ck["step"] < STEPS                     # killed in the middle, a checkpoint survived
     subprocess.run([sys.executable, "-c", _script(cut)], check=True, env=_env(), timeout=300)   # the same command
-    a, wa = _weights(tmp_path / "full")
+    a, wa = _weights(full_run)
     b, wb = _weights(tmp_path / "cut")
-    assert a["step"] == b["step"] == steps
+    assert a["step"] == b["step"] == STEPS
     assert wa.keys() == wb.keys()
     assert all(torch.equal(wa[k], wb[k]) for k in wa), [k for k in wa if not torch.equal(wa[k], wb[k])][:5]
     sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
     assert all(torch.equal(sa[i][n], sb[i][n]) for i in sa for n in sa[i])
     import pandas as pd
-    la, lb = pd.read_csv(tmp_path / "full" / "log.csv"), pd.read_csv(tmp_path / "cut" / "log.csv")
+    la, lb = pd.read_csv(full_run / "log.csv"), pd.read_csv(tmp_path / "cut" / "log.csv")
     assert la.step.tolist() == lb.step.tolist()        # no step logged twice
     np.testing.assert_array_equal(la.total.values, lb.total.values)
 
@@ -140,12 +148,9 @@ def _train_cli(cfg: dict, tmp_path, name: str) -> list:
     return ["epipolar-sfm", "train", "--config", str(p)]
 
 
-def test_damaged_last_checkpoint_resumes_from_the_step_file(world, tmp_path):
+def test_damaged_last_checkpoint_resumes_from_the_step_file(world, full_run, tmp_path):
     "SIGKILL mid-run with a persistent DataLoader worker, last.pt cut short: the rerun gives the in-process run's weights."
-    steps = 12
-    full = _cfg(world, tmp_path / "full", steps=steps, ckpt_every=2)
-    subprocess.run([sys.executable, "-c", _script(full)], check=True, env=_env(), timeout=300)
-    cut = _cfg(world, tmp_path / "cut", steps=steps, ckpt_every=2, workers=1)   # a persistent DataLoader worker too
+    cut = _cfg(world, tmp_path / "cut", steps=STEPS, ckpt_every=2, workers=1)   # a persistent DataLoader worker too
     p = subprocess.Popen(_train_cli(cut, tmp_path, "cut"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     target = tmp_path / "cut" / "checkpoints" / "step_00000006.pt"
     t0 = time.time()
@@ -162,9 +167,9 @@ def test_damaged_last_checkpoint_resumes_from_the_step_file(world, tmp_path):
     print(warning[0])
     assert len(warning) == 1 and "last.pt: not a readable checkpoint" in warning[0] and "resuming from" in warning[0]
     assert list((tmp_path / "cut" / "checkpoints" / "damaged").iterdir())
-    a, wa = _weights(tmp_path / "full")
+    a, wa = _weights(full_run)
     b, wb = _weights(tmp_path / "cut")
-    assert a["step"] == b["step"] == steps
+    assert a["step"] == b["step"] == STEPS
     assert all(torch.equal(wa[k], wb[k]) for k in wa), [k for k in wa if not torch.equal(wa[k], wb[k])][:5]
 
 

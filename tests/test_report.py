@@ -1,0 +1,81 @@
+"""The project speaks of itself, and its numbers stand in one place: no session or issue numbers or temp paths in what
+users read; the README's and the report's tables are what the report's code renders from `results/`."""
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from epipolar_sfm.core import repo_root
+
+ROOT = repo_root(Path(__file__).parent)
+JOURNAL = re.compile(r"[Ss]essions? #?\d|[Ii]ssues? #?\d|/tmp/")
+
+
+def _notebooks():
+    return sorted(p for p in (ROOT / "nbs").rglob("*.ipynb") if ".ipynb_checkpoints" not in p.parts)
+
+
+def _hits(name, text):
+    return [f"{name}: ...{text[max(m.start() - 50, 0):m.end() + 30]!r}..." for m in JOURNAL.finditer(text)]
+
+
+def test_no_session_issue_or_temp_paths_in_what_users_read():
+    "README.md, every notebook's markdown, the package and bench/ state findings as they stand."
+    bad = _hits("README.md", (ROOT / "README.md").read_text(encoding="utf-8"))
+    for nb in _notebooks():
+        for i, c in enumerate(json.loads(nb.read_text(encoding="utf-8"))["cells"]):
+            if c["cell_type"] == "markdown": bad += _hits(f"{nb.relative_to(ROOT)} cell {i}", "".join(c["source"]))
+    for f in sorted((ROOT / "epipolar_sfm").glob("*.py")) + sorted((ROOT / "bench").glob("*.py")):
+        bad += _hits(str(f.relative_to(ROOT)), f.read_text(encoding="utf-8"))
+    assert not bad, "\n".join(bad[:20])
+
+
+def test_the_journal_check_finds_what_it_is_for():
+    for s in ("as in session 4", "Sessions 3-7", "issue 18's target", "see /tmp/probe"): assert JOURNAL.search(s), s
+    for s in ("the session ends", "an issue with the data", "tmp/", "a 2-core machine"): assert not JOURNAL.search(s), s
+
+
+def _markdown_outputs(nb: Path) -> list:
+    out = []
+    for c in json.loads(nb.read_text(encoding="utf-8"))["cells"]:
+        for o in c.get("outputs", []):
+            md = o.get("data", {}).get("text/markdown")
+            if md is not None: out.append("".join(md) if isinstance(md, list) else md)
+    return out
+
+
+def test_report_tables_are_what_its_code_renders_from_results():
+    from epipolar_sfm import report
+    shown = _markdown_outputs(ROOT / "nbs" / "15_report.ipynb")
+    assert report.claim_markdown() in shown, "the report's claim table is not what claim_table renders from results/"
+    assert report.provenance_markdown() in shown, "the report's provenance table is not what meta.json says"
+    for f in report.studies():
+        md = report.study_markdown(f)
+        assert any(md in s for s in shown), f"{f.relative_to(ROOT)}: the report shows another table than its results render"
+
+
+def test_readme_tables_are_what_the_report_renders():
+    from epipolar_sfm import report
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    index = _markdown_outputs(ROOT / "nbs" / "index.ipynb")
+    for name, md in (("status", report.status_markdown()), ("demo", report.demo_markdown())):
+        assert md in index, f"nbs/index.ipynb: its saved {name} table is not what the report renders now (rerun it)"
+        assert md.strip() in readme, f"README.md: the {name} table is not what the report renders (epipolar-sfm readme)"
+
+
+def test_committed_study_tables_are_what_the_report_renders():
+    "Each study's ablation_table.md + claims.md (or real_table.md) in results/ is the report's rendering of its CSVs."
+    from epipolar_sfm import report
+    for f in report.studies():
+        committed = "".join((f / x).read_text(encoding="utf-8") + ("\n" if x == "ablation_table.md" and (f / "claims.md").exists() else "")
+                            for x in ("ablation_table.md", "claims.md", "real_table.md") if (f / x).exists())
+        assert committed == report.study_markdown(f), f"{f.relative_to(ROOT)}: its .md tables disagree with its results.csv"
+
+
+def test_readme_is_a_front_page():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    lines = text.splitlines()
+    assert len(lines) <= 230, f"README.md has {len(lines)} lines: results belong in the report"
+    first = "\n".join(lines[:60])
+    assert "reproduced" in first.lower() and "not measurable" in first.lower() and "15_report" in text
