@@ -29,16 +29,15 @@ def results_root(root=None) -> Path:
     return root / "results"
 
 def read_study(folder) -> dict:
-    """One committed study of `results/`: its `meta.json` and the per-run rows of `results.csv`, plus `curves.csv`,
-    `claims.csv` (present where the study pairs its entries by seed) and `pose.json` where it has them."""
+    """One committed study of `results/`: its `meta.json` and the per-run rows of `results.csv`, plus `curves.csv`
+    and `pose.json` where it has them."""
     folder = Path(folder)
     for f in ("meta.json", "results.csv"):
         if not (folder / f).is_file(): raise FileNotFoundError(f"{folder / f}: a study folder needs meta.json and results.csv")
     meta = json.loads((folder / "meta.json").read_text())
     rd = lambda f: pd.read_csv(folder / f) if (folder / f).is_file() else None
     pose = json.loads((folder / "pose.json").read_text()) if (folder / "pose.json").is_file() else None
-    return dict(folder=folder, meta=meta, rows=pd.read_csv(folder / "results.csv"), curves=rd("curves.csv"),
-                claims=rd("claims.csv"), pose=pose)
+    return dict(folder=folder, meta=meta, rows=pd.read_csv(folder / "results.csv"), curves=rd("curves.csv"), pose=pose)
 
 def study_minutes(meta: dict) -> float:
     "Minutes of the whole study: the sum over its invocations (a meta.json without them: its one `seconds`)."
