@@ -98,7 +98,8 @@ PRESETS = {
     # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300), the same with
     # the still mask, the SfMLearner baseline and the constant depth, 3 seeds of 600 steps
     "synthetic-cpu-hard": Preset(lr=1e-3, steps=600, seeds=(0, 1, 2), world=(("speed_profile", "stop"), ("follow", True)),
-                                 study=("final warm-up", "sfmlearner smooth 0.005", "final warm-up still")),
+                                 study=("final warm-up", "sfmlearner smooth 0.005", "final warm-up still", "final warm-up flow",
+                                        "final warm-up still flow")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
     # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps took 15-19 minutes a `final` run in fp32, two
@@ -141,6 +142,11 @@ STUDY = [
     # the still mask (`LossConfig.still_threshold`): pixels that the frames leave unchanged are left out, whatever the pose
     ("final warm-up still", "final", {"reg_warmup_steps": 300, "still_threshold": 0.02}, "first"),
     ("final warm-up still prior", "final", {"reg_warmup_steps": 300, "still_threshold": 0.02, "lambda_pose_prior": 1.0}, "first"),
+    # the flow mask (`LossConfig.flow_mask`, see `moving`): pixels whose dense flow is off their epipolar line, or kept in
+    # place while the static scene moves, are left out; what `train` switches on for footage with followers
+    ("final warm-up flow", "final", {"reg_warmup_steps": 300, "flow_mask": True}, "first"),
+    ("final flow", "final", {"flow_mask": True}, "first"),
+    ("final warm-up still flow", "final", {"reg_warmup_steps": 300, "still_threshold": 0.02, "flow_mask": True}, "first"),
     # the epipolar weight study (beyond the paper): the algebraic residual at larger scales, and the Sampson distance
     ("final epi x10", "final", {"epipolar_scale": 10.0}, "all"),
     ("final epi x100", "final", {"epipolar_scale": 100.0}, "all"),
@@ -1036,7 +1042,8 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         firsts = {}
         for j, c in zip(jobs, cfgs):
             if j.name in ("sfmlearner smooth 0.005", "sfmlearner", "no-epi", "single-view", "final", "final+", "final+ tau 0.05",
-                          "final warm-up", "final warm-up 100", "final warm-up still") and j.name not in firsts and not status.get(str(c.out)):
+                          "final warm-up", "final warm-up 100", "final warm-up still", "final warm-up flow",
+                          "final warm-up still flow") and j.name not in firsts and not status.get(str(c.out)):
                 firsts[j.name] = c.out
         if firsts: depth_figure(firsts, test_root, out / "depth_maps.png")
         # the paper's claims, paired by seed, and the learning curves on the validation world

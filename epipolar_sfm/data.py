@@ -26,20 +26,22 @@ from torch.utils.data import Dataset, default_collate
 
 from .core import atomic_path, atomic_write_bytes, atomic_write_text, fixture
 from .geometry import resize_intrinsics
+from .moving import choose_loss, footage_line, moving_mask
 from .kitti import (_decode, image_header_size, image_size, load_velodyne, make_dir, odometry_camera, read_depth_png,
                                 read_frame, read_frames, read_odometry_calib, read_poses, read_raw_calib, velodyne_depth_map,
                                 write_calib_file, writing)
 
 # %% auto #0
 __all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3', 'S4', 'MOTION_VERSION', 'STORE_VERSION',
-           'FIVEPOINT_MAX_WIDTH', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size', 'KittiOdometry',
-           'split_lines', 'raw_training_frames', 'KittiRaw', 'make_raw_tree', 'SfMLearnerFolder', 'intrinsics_matrix',
-           'read_K_file', 'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K',
-           'flip_E', 'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion', 'motion_path', 'sequence_motion',
-           'MotionPlan', 'stored_plan', 'store_plan', 'plan_snippets', 'store_size', 'resize_frame_to',
-           'frame_store_dir', 'write_frame_store', 'open_frame_store', 'snippet_offsets', 'depth_partner',
-           'cache_candidates', 'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan', 'build_cache',
-           'export_eigen_gt', 'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
+           'FIVEPOINT_MAX_WIDTH', 'FOOTAGE_VERSION', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size',
+           'KittiOdometry', 'split_lines', 'raw_training_frames', 'KittiRaw', 'make_raw_tree', 'SfMLearnerFolder',
+           'intrinsics_matrix', 'read_K_file', 'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder',
+           'FrameFolder', 'flip_K', 'flip_E', 'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion',
+           'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan', 'store_plan', 'plan_snippets', 'store_size',
+           'resize_frame_to', 'frame_store_dir', 'write_frame_store', 'open_frame_store', 'snippet_offsets',
+           'depth_partner', 'cache_candidates', 'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan',
+           'build_cache', 'footage_stats', 'store_footage', 'stored_footage', 'dataset_footage', 'export_eigen_gt',
+           'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -678,16 +680,21 @@ class SnippetDataset(Dataset):
     `color_prob` (with `augment`): the probability of a `color_jitter` of the snippet, returned as `tgt_in` and
     `srcs_in` (the networks' inputs) beside the unchanged `tgt` and `srcs` (the loss's); 0: no such keys.
     A frame that cannot be read (from the store, then from the originals) makes its sample None with a warning
-    naming the file; `collate_snippets` drops it."""
+    naming the file; `collate_snippets` drops it.
+    `flow_mask`: each sample also gets `keep` `(S, 1, H, W)` bool, False where the dense flow between the (augmented)
+    target and source shows a pixel moving on its own (`moving.moving_mask` with the snippet's five-point pose); the
+    loss leaves those pixels out of its photometric terms."""
     def __init__(self, sequences, n_frames: int = 3, size=(128, 416), targets: dict | None = None,
                  cache="auto", cache_size="auto", augment: bool = False, scale_range=(1.0, 1.15), flip_prob: float = 0.5,
-                 motion: MotionPlan | None | str = "auto", store: bool = True, color_prob: float = 0.0):
+                 motion: MotionPlan | None | str = "auto", store: bool = True, color_prob: float = 0.0,
+                 flow_mask: bool = False):
         self.sequences = list(sequences.sequences if hasattr(sequences, "sequences") else sequences)
         if not self.sequences: raise ValueError("sequences: expected at least one Sequence")
         self.size, self.n_frames, self.offsets = tuple(size), n_frames, snippet_offsets(n_frames)
         self.augment, self.scale_range, self.flip_prob = augment, scale_range, flip_prob
         if not 0.0 <= float(color_prob) <= 1.0: raise ValueError(f"color_prob: expected a probability in [0, 1], got {color_prob!r}")
         self.color_prob = float(color_prob)
+        self.flow_mask = bool(flow_mask)
         if motion == "auto" and cache is None: motion = None
         if motion not in (None, "auto") and not isinstance(motion, MotionPlan):
             raise ValueError(f"motion: expected a MotionPlan, None or 'auto', got {motion!r}")
@@ -807,6 +814,10 @@ class SnippetDataset(Dataset):
             jit = torch.from_numpy(np.stack(color_jitter(imgs, rng))).permute(0, 3, 1, 2).float().div_(255) \
                 if rng.random() < self.color_prob else ims
             out["tgt_in"], out["srcs_in"] = jit[0], jit[1:]
+        if self.flow_mask:                                # pixels that move on their own: out of the photometric terms
+            keep = [~moving_mask(imgs[0], imgs[1 + j], K, E[j], T_fp[j][:3, :3], T_fp[j][:3, 3], bool(ok[j]))["moving"]
+                    for j in range(S)]
+            out["keep"] = torch.from_numpy(np.stack(keep))[:, None]
         if T is not None: out["gt_T"] = torch.from_numpy(T).float()
         ex = iter(extras)
         if seq.depth is not None: out["gt_depth"] = torch.from_numpy(next(ex)).float()[None]
@@ -867,6 +878,58 @@ def build_cache(seq: Sequence, size=(128, 416), n_frames: int = 3, workers=None,
                   strides=dict(Counter(k for _, k in items)))
     return c
 
+
+# %% ../nbs/06_data.ipynb #bd14864e
+FOOTAGE_VERSION = 1
+
+def _train_frame(seq: Sequence, j: int, size) -> np.ndarray:
+    "Frame `j` of `seq` at the training size (INTER_AREA), RGB uint8."
+    img = read_frame(seq.frames[j])
+    H, W = size
+    return img if img.shape[:2] == (H, W) else cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+
+def footage_stats(seq: Sequence, cache, size, n_frames: int = 3, motion: MotionPlan | None | str = "auto",
+                  max_pairs: int = 48) -> dict:
+    """Shares of the textured pixels that `moving.moving_mask` flags as `followers` (kept in place) and `moving` (off
+    their epipolar lines), over at most `max_pairs` (target, source) pairs taken evenly from the snippets that training
+    at `size` uses, with the five-point poses of `cache`. Frames that cannot be read are passed over."""
+    items, _ = snippet_plan(seq, n_frames, size, motion)
+    pairs = sorted({(t, t + o * k) for t, k in items for o in snippet_offsets(n_frames)})
+    pairs = [pairs[j] for j in np.unique(np.linspace(0, len(pairs) - 1, min(max_pairs, len(pairs))).round().astype(int))] if pairs else []
+    K = resize_intrinsics(seq.K, seq.size, size)
+    tex = still = off = 0; n = 0
+    for t, s in pairs:
+        try: a, b = _train_frame(seq, t, size), _train_frame(seq, s, size)
+        except (OSError, ValueError): continue
+        r = cache[(t, s)] if (t, s) in cache else None
+        m = moving_mask(a, b, K, *((r.E, r.R, r.t, r.ok) if r is not None else (None, None, None, False)))
+        tx = m["textured"]
+        tex += int(tx.sum()); still += int((m["still"] & tx).sum()); off += int((m["off"] & tx).sum()); n += 1
+    return dict(version=FOOTAGE_VERSION, followers=still / max(tex, 1), moving=off / max(tex, 1), pairs=n,
+                size=list(size))
+
+def store_footage(seq: Sequence, stats: dict):
+    "Keep `footage_stats` in `seq`'s motion file, beside the plan."
+    p = motion_path(seq)
+    if not p.is_file(): sequence_motion(seq)
+    try: d = json.loads(p.read_text())
+    except (OSError, ValueError): return
+    d["footage"] = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in stats.items()}
+    with writing(p): atomic_write_text(p, json.dumps(d) + "\n")
+
+def stored_footage(seq: Sequence) -> dict | None:
+    "The `footage_stats` `prepare` kept for `seq` (None: not measured, or measured by another version)."
+    try: d = json.loads(motion_path(seq).read_text())["footage"]
+    except (OSError, ValueError, KeyError, TypeError): return None
+    return d if isinstance(d, dict) and d.get("version") == FOOTAGE_VERSION else None
+
+def dataset_footage(sequences) -> dict | None:
+    "The footage of several sequences: their shares averaged with their measured pairs as weights (None: none measured)."
+    st = [s for s in (stored_footage(q) for q in sequences) if s and s.get("pairs")]
+    if not st: return None
+    w = np.array([s["pairs"] for s in st], float)
+    return dict(followers=float(np.average([s["followers"] for s in st], weights=w)),
+                moving=float(np.average([s["moving"] for s in st], weights=w)), pairs=int(w.sum()), sequences=len(st))
 
 # %% ../nbs/06_data.ipynb #4c4793dd
 def export_eigen_gt(raw_root, out=None, files=None, progress: bool = True) -> Path:
@@ -1032,6 +1095,12 @@ def cli_prepare(argv: list[str] | None = None) -> int:
             if pl["excluded"]: line += "; left out: " + ", ".join(f"{k} x{v}" for k, v in pl["excluded"].items())
             line += "; source strides (by measured motion): " + ", ".join(f"{k} x{v}" for k, v in sorted(pl["strides"].items()))
             print(line)
+            try:
+                fs = footage_stats(seq, c, size, motion=plan)
+                store_footage(seq, fs)
+                print(f"{seq.name}: {footage_line(fs)}")
+            except (OSError, ValueError, cv2.error) as e:        # the measurement is advice: never fatal
+                print(f"{seq.name}: the footage could not be measured ({e}); train uses the loss as configured", file=sys.stderr)
             w = _failure_warning(c, seq)
             if w: print(w, file=sys.stderr)
             if not a.no_frame_store: write_frame_store(seq, size, progress=not a.no_progress)

@@ -22,14 +22,17 @@ import torch
 from .core import atomic_write_text, folder_lock
 from .data import (FrameFolder, depth_folder, depth_partner, detect_layout, read_gt_depth, split_lines,
                                KittiOdometry)
-from .kitti import read_depth_png, read_frames, read_image
+from .geometry import resize_intrinsics
+from .kitti import read_depth_png, read_frames, read_image, read_raw_calib
+from .metric import camera_height_scale, ground_axis, parse_ground_normal, run_camera_height, sequence_scale
 
 # %% auto #0
-__all__ = ['METRICS', 'METRIC_NAMES', 'CROPS', 'EVAL_VERSION', 'compute_depth_errors', 'DepthErrorSums', 'eigen_mask',
-           'scale_and_clip', 'resize_depth', 'DepthAccumulator', 'evaluate_depth_maps', 'VelodyneGT',
-           'improved_gt_path', 'ImprovedGT', 'source_indices', 'low_texture_mask', 'eigen_test_items', 'select_frames',
-           'eval_key', 'eval_path', 'cached_eval', 'load_model', 'predict_depth_batch', 'evaluate_depth',
-           'format_depth_table', 'markdown_table', 'cli_eval_depth']
+__all__ = ['METRICS', 'METRIC_NAMES', 'CROPS', 'SCALINGS', 'EVAL_VERSION', 'compute_depth_errors', 'DepthErrorSums', 'eigen_mask',
+           'scale_and_clip', 'resize_depth', 'scale_error_summary', 'DepthAccumulator', 'evaluate_depth_maps',
+           'VelodyneGT', 'improved_gt_path', 'ImprovedGT', 'source_indices', 'low_texture_mask', 'eigen_test_items',
+           'select_frames', 'eval_key', 'eval_path', 'cached_eval', 'load_model', 'predict_depth_batch',
+           'pose_translations', 'evaluate_depth', 'format_depth_table', 'markdown_table', 'scale_error_line',
+           'cli_eval_depth']
 
 # %% ../nbs/08_eval_depth.ipynb #622a52db
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
@@ -129,20 +132,50 @@ def resize_depth(pred, hw) -> np.ndarray:
 def _mean_metrics(rows: list) -> dict:
     return {k: (float(np.mean([r[k] for r in rows])) if rows else float("nan")) for k in METRICS}
 
+SCALINGS = ("median", "camera-height", "none")
+
+def _check_scaling(scaling, median_scaling: bool = True) -> str:
+    "The scaling: `scaling` if given (one of SCALINGS), else 'median' or 'none' from the older `median_scaling` flag."
+    if scaling is None: return "median" if median_scaling else "none"
+    if scaling not in SCALINGS: raise ValueError(f"scaling: expected one of {', '.join(SCALINGS)}, got {scaling!r}")
+    if not median_scaling and scaling != "none":
+        raise ValueError(f"median_scaling: False is scaling='none'; it contradicts scaling={scaling!r}")
+    return scaling
+
+def scale_error_summary(rows: list) -> dict:
+    """How far the applied scales are from the ground truth's: over the per-image rows' `scale_error`
+    (applied scale / (median(gt) / median(pred)) - 1), dict(median_abs, median, within_10 (share with |error| <= 0.1),
+    n_within_10, n)."""
+    e = np.array([r["scale_error"] for r in rows], dtype=np.float64)
+    if not e.size: return dict(median_abs=float("nan"), median=float("nan"), within_10=float("nan"), n_within_10=0, n=0)
+    return dict(median_abs=float(np.median(np.abs(e))), median=float(np.median(e)), within_10=float(np.mean(np.abs(e) <= 0.1)),
+                n_within_10=int(np.sum(np.abs(e) <= 0.1)), n=int(e.size))
+
 class DepthAccumulator:
     """The Eigen protocol, one image at a time: `add(gt, pred, subsets)`, then `result()`.
 
-    gt (H, W) metres (0 or NaN = none); pred (h, w) any positive depth (resized to gt's size, median scaled
-    unless `median_scaling=False`); subsets {name: bool (H, W) or None} of pixels scored pooled over all images."""
+    gt (H, W) metres (0 or NaN = none); pred (h, w) any positive depth (resized to gt's size); subsets {name: bool (H, W)
+    or None} of pixels scored pooled over all images. `scaling` 'median' (the default; `median_scaling=False` is 'none'),
+    'none' (the prediction as it is) or 'camera-height' (each image's `scale`, given to `add`: `metric.camera_height_scale`
+    of its prediction); under the last two every row also holds `gt_ratio` (median(gt) / median(pred)) and
+    `scale_error` (applied scale / gt_ratio - 1), summarised in the result's `scale_error`."""
     def __init__(self, min_depth: float = 1e-3, max_depth: float = 80.0, crop: str | None = "garg",
-                 median_scaling: bool = True, keep_per_image: bool = True):
+                 median_scaling: bool = True, keep_per_image: bool = True, scaling: str | None = None):
         _check_caps(min_depth, max_depth); _check_crop(crop)
-        self.min_depth, self.max_depth, self.crop, self.median_scaling = float(min_depth), float(max_depth), crop, median_scaling
+        self.scaling = _check_scaling(scaling, median_scaling)
+        self.min_depth, self.max_depth, self.crop = float(min_depth), float(max_depth), crop
+        self.median_scaling = self.scaling == "median"
         self.keep_per_image = keep_per_image
         self.rows, self.const_rows, self.ratios, self.n_empty, self.index = [], [], [], 0, 0
         self.subsets = {"all": (DepthErrorSums(), DepthErrorSums())}
 
-    def add(self, gt, pred, subsets: dict | None = None, name=None):
+    def add(self, gt, pred, subsets: dict | None = None, name=None, scale: float | None = None, info: dict | None = None):
+        "Score one image; `scale` its factor under scaling 'camera-height' (only there); `info` is added to its row."
+        if self.scaling == "camera-height":
+            if scale is None or not (isinstance(scale, (int, float, np.floating)) and math.isfinite(scale) and scale > 0):
+                raise ValueError(f"scale: scaling 'camera-height' needs each image's scale > 0 (metric.camera_height_scale), got {scale!r}")
+        elif scale is not None:
+            raise ValueError(f"scale: a given per-image scale is scaling 'camera-height'; this accumulator's is {self.scaling!r}")
         k = self.index; self.index += 1
         gt = np.asarray(gt, dtype=np.float32)
         mask = eigen_mask(gt, self.min_depth, self.max_depth, self.crop)
@@ -152,10 +185,19 @@ class DepthAccumulator:
         if not np.all(np.isfinite(p_raw)) or not np.all(p_raw > 0):
             raise ValueError(f"pred: image {name if name is not None else k} has non-finite or non-positive depths")
         g = gt[mask].astype(np.float64)
-        p, ratio = scale_and_clip(g, p_raw, self.median_scaling, self.min_depth, self.max_depth)
+        if self.scaling == "camera-height":
+            ratio = float(scale)
+            p = np.clip(p_raw * ratio, self.min_depth, self.max_depth)
+        else:
+            p, ratio = scale_and_clip(g, p_raw, self.median_scaling, self.min_depth, self.max_depth)
         c, _ = scale_and_clip(g, np.ones_like(g), True, self.min_depth, self.max_depth)    # constant depth, median scaled
         row = compute_depth_errors(g, p)
-        self.rows.append({**row, "ratio": ratio, "n_pixels": int(g.size), **({"name": str(name)} if name is not None else {})})
+        extra = {}
+        if self.scaling != "median":
+            gt_ratio = float(np.median(g) / np.median(p_raw))
+            extra = {"gt_ratio": gt_ratio, "scale_error": ratio / gt_ratio - 1}
+        self.rows.append({**row, "ratio": ratio, **extra, "n_pixels": int(g.size), **(info or {}),
+                          **({"name": str(name)} if name is not None else {})})
         self.const_rows.append(compute_depth_errors(g, c)); self.ratios.append(ratio)
         for key, sel in (("all", None), *((subsets or {}).items())):
             if key != "all" and sel is None: continue
@@ -176,23 +218,30 @@ class DepthAccumulator:
                "n_images": len(self.rows), "n_empty": self.n_empty,
                "scale_ratio": {"median": float(np.median(r)) if r.size else float("nan"),
                                "std_over_median": float(np.std(r / np.median(r))) if r.size else float("nan")},
-               "settings": dict(min_depth=self.min_depth, max_depth=self.max_depth, crop=self.crop, median_scaling=self.median_scaling),
+               "settings": dict(min_depth=self.min_depth, max_depth=self.max_depth, crop=self.crop, median_scaling=self.median_scaling,
+                                scaling=self.scaling),
                "subsets": {k: {"model": a.result(), "constant": b.result()} for k, (a, b) in self.subsets.items()}}
+        if self.scaling != "median": out["scale_error"] = scale_error_summary(self.rows)
         if self.keep_per_image: out["per_image"] = self.rows
         return out
 
 def evaluate_depth_maps(gts, preds, min_depth: float = 1e-3, max_depth: float = 80.0, crop: str | None = "garg",
-                        median_scaling: bool = True, subsets: dict | None = None, keep_per_image: bool = True) -> dict:
+                        median_scaling: bool = True, subsets: dict | None = None, keep_per_image: bool = True,
+                        scaling: str | None = None, scales=None) -> dict:
     """The Eigen protocol on ground-truth maps `gts` (iterable of (H, W), 0 = none) and predicted depths `preds`
     (same length, any size). `subsets` {name: iterable of bool (H, W) masks or None}: pooled measures on those pixels.
+    `scaling` as `DepthAccumulator`'s; 'camera-height' takes `scales`, one per image.
     Returns `DepthAccumulator.result()`: result['model'] and result['constant'] hold the mean measures over images."""
-    acc = DepthAccumulator(min_depth, max_depth, crop, median_scaling, keep_per_image)
+    acc = DepthAccumulator(min_depth, max_depth, crop, median_scaling, keep_per_image, scaling)
+    if (acc.scaling == "camera-height") != (scales is not None):
+        raise ValueError("scales: one per image with scaling='camera-height', and only there")
     names = list(subsets or {})
     iters = [iter(subsets[n]) for n in names]
+    sc = iter(scales) if scales is not None else None
     n_g = 0
     for gt, pred in zip(gts, preds):
         n_g += 1
-        acc.add(gt, pred, {n: next(it, None) for n, it in zip(names, iters)})
+        acc.add(gt, pred, {n: next(it, None) for n, it in zip(names, iters)}, scale=None if sc is None else next(sc))
     if n_g == 0: raise ValueError("gts: expected at least one ground-truth map")
     return acc.result()
 
@@ -333,11 +382,15 @@ def select_frames(seqs, frames=None) -> list:
 
 _ANY_K = (1.0, 1.0, 0.0, 0.0)      # depth is scored without intrinsics: a folder without K.txt is evaluated too
 
-def _gt_sequences(data: Path, layout: str, depth_scale=None) -> list:
+def _gt_sequences(data: Path, layout: str, depth_scale=None, need_K: bool = False) -> list:
     """The sequences with ground truth of an odometry-layout root or a frame folder (`.depth`: a path or None per
-    frame, `.depth_scale`); ValueError naming the folder and what was expected when there is none."""
+    frame, `.depth_scale`); ValueError naming the folder and what was expected when there is none. A frame folder's
+    intrinsics are read (K.txt or calib.txt) only with `need_K` (camera-height scaling back-projects the depth)."""
     if layout == "folder":
-        seqs = FrameFolder(data, K=_ANY_K, depth_scale=depth_scale).sequences
+        try: seqs = FrameFolder(data, K=None if need_K else _ANY_K, depth_scale=depth_scale).sequences
+        except ValueError as e:
+            if not need_K or "intrinsics" not in str(e): raise
+            raise ValueError(f"scaling: camera-height back-projects the predicted depth and needs the frames' intrinsics: {e}") from None
         with_gt = [s for s in seqs if s.depth is not None]
         if not with_gt:
             for s in seqs:
@@ -493,18 +546,68 @@ def _check_layout(data: Path, files, frames, depth_scale) -> str:
         raise ValueError(f"depth_scale: expected a depth PNG value per metre > 0 (256 KITTI, 5000 TUM RGB-D), got {depth_scale!r}")
     return layout
 
+def _raw_K(data: Path, test_file: str, calibs: dict) -> np.ndarray:
+    "K (3, 3) of a KITTI raw test file's camera, from its date's calib_cam_to_cam.txt (P_rect_0X)."
+    date, _, cam = Path(test_file).parts[:3]
+    if date not in calibs: calibs[date] = read_raw_calib(data / date)
+    key = f"P_rect_0{cam[-1]}"
+    if key not in calibs[date]: raise ValueError(f"{data / date / 'calib_cam_to_cam.txt'}: no {key} for {test_file}")
+    return np.asarray(calibs[date][key], dtype=np.float64).reshape(3, 4)[:, :3]
+
+def _camera_height(camera_height, model) -> tuple:
+    "(metres, where it came from) for camera-height scaling: the argument, else the run's metric.json."
+    if camera_height is not None:
+        if isinstance(camera_height, bool) or not isinstance(camera_height, (int, float)) or not (math.isfinite(camera_height) and camera_height > 0):
+            raise ValueError(f"camera_height: expected the camera's height above the road in metres, > 0, got {camera_height!r}")
+        return float(camera_height), "argument"
+    run = getattr(model, "run_dir", None) or (Path(model.path).parent if getattr(model, "path", None) else None)
+    h = run_camera_height(run) if run is not None else None
+    if h is None:
+        raise ValueError("camera_height: scaling 'camera-height' needs the camera's height above the road in metres: pass "
+                         "camera_height= (--camera-height METRES)" + (f" or write {Path(run) / 'metric.json'} "
+                         "(metric.write_run_camera_height)" if run is not None else ""))
+    return h, str(Path(run) / "metric.json")
+
+def _pose_snippet(paths: list, i: int, n_frames: int) -> list | None:
+    "The `n_frames` consecutive frames of `paths` around frame `i` that the pose net takes (as predict's), None if too few."
+    if len(paths) < n_frames: return None
+    s = min(max(i - n_frames // 2, 0), len(paths) - n_frames)
+    return list(paths[s:s + n_frames])
+
+def pose_translations(model, snippets) -> np.ndarray | None:
+    """The pose net's translations (M, 3) of `snippets` (lists of the pose net's frames, image paths in temporal order):
+    `train.predict_pose` of each, its T_{t->j} for every frame j but the target. None if `model` has no pose net."""
+    from epipolar_sfm.train import TrainedModel, predict_pose
+    if not isinstance(model, TrainedModel): return None
+    out = []
+    with torch.no_grad():
+        for snip in dict.fromkeys(tuple(s) for s in snippets if s is not None):
+            T = predict_pose(model, read_frames(list(snip)))
+            out += [T[j][:3, 3] for j in range(len(snip)) if j != len(snip) // 2]
+    return np.array(out).reshape(-1, 3)
+
 def evaluate_depth(ckpt_or_model, data, gt=None, files=None, min_depth: float = 1e-3, max_depth: float = 80.0,
                    extra_caps=(50.0,), crop="auto", median_scaling: bool = True, batch_size: int = 8,
                    low_texture_threshold: float = 0.02, device="auto", cache: bool = True, force: bool = False,
                    out_dir=None, progress: bool = False, keep_per_image: bool = True, frames=None,
-                   depth_scale: float | None = None) -> dict:
+                   depth_scale: float | None = None, scaling: str | None = None, camera_height: float | None = None,
+                   metric_fit: dict | None = None, ground_normal=None) -> dict:
     """Depth evaluation of a checkpoint on KITTI raw (Eigen test split), a dense-truth odometry-layout root or a
     folder of own frames with depth/ (see above). `crop`: 'auto' (garg on KITTI raw, none otherwise), 'garg',
     'eigen', None/'none'; `frames` (not on KITTI raw, see `select_frames`): score only these frames; `depth_scale`:
-    depth PNG value per metre (default: the folder's, 256 or TUM's 5000).
+    depth PNG value per metre (default: the folder's, 256 or TUM's 5000). `scaling`: 'median' (default;
+    `median_scaling=False` is 'none'), 'none', or 'camera-height': each prediction times `metric.camera_height_scale`
+    of it, with `camera_height` metres (default: the run's metric.json), `metric_fit` (its keyword arguments:
+    rows, max_tilt_deg, inlier_tol, ...) and the road plane's normal kept near `ground_normal` (`metric.ground_axis`,
+    per sequence): "travel" (default: the direction of travel of the model's pose net on the scored frames, each one's
+    snippet as predict takes it, `pose_translations`), "down", or a direction (3,) (also `metric_fit`'s `axis`); see
+    *Scaling without ground truth*.
 
     Returns {'model', 'constant' (means over images at `max_depth`), 'n_images', 'n_missing_gt', 'n_empty', 'subsets',
-    'caps': {cap: result at that cap}, 'per_image', 'settings', 'checkpoint', 'key', 'cached', 'path'}."""
+    'caps': {cap: result at that cap}, 'per_image', 'settings', 'checkpoint', 'key', 'cached', 'path'}; with scaling
+    'none' or 'camera-height' also 'scale_error', with 'camera-height' also 'camera_height' (the height, the fit's
+    settings, each sequence's road normal `ground`, the sequences' median scales, the sequence-median variant's measures
+    and scale error)."""
     from tqdm.auto import tqdm
     data = Path(data)
     if not data.exists(): raise FileNotFoundError(f"{data}: data folder not found")
@@ -513,18 +616,39 @@ def evaluate_depth(ckpt_or_model, data, gt=None, files=None, min_depth: float = 
     caps = sorted({float(max_depth), *map(float, extra_caps)}, reverse=True)
     for c in caps: _check_caps(min_depth, c)
     crop = ("garg" if layout == "raw" else None) if crop == "auto" else _check_crop(None if crop == "none" else crop)
+    scaling = _check_scaling(scaling, median_scaling)
+    if scaling != "camera-height" and (camera_height is not None or metric_fit is not None or ground_normal is not None):
+        raise ValueError(f"camera_height, metric_fit, ground_normal: used by scaling 'camera-height' only; scaling is {scaling!r}")
+    fit_kw, max_tilt = dict(metric_fit or {}), None
+    if scaling == "camera-height":
+        import inspect
+        from epipolar_sfm.metric import fit_ground_plane
+        known = set(inspect.signature(fit_ground_plane).parameters) - {"points"} | {"rows"}
+        if set(fit_kw) - known:
+            raise ValueError(f"metric_fit: unknown options {sorted(set(fit_kw) - known)}; expected some of {sorted(known)}")
+        if "axis" in fit_kw:
+            if ground_normal is not None: raise ValueError("ground_normal, metric_fit: give the normal once (ground_normal, or metric_fit's axis)")
+            ground_normal = fit_kw.pop("axis")
+        if ground_normal is None: ground_normal = "travel"
+        max_tilt = fit_kw.pop("max_tilt_deg", None)
+        if not (isinstance(ground_normal, str) and ground_normal == "travel"):     # checked here; "travel" once its poses are in
+            ground_normal = ground_normal if isinstance(ground_normal, str) else tuple(ground_axis(ground_normal)["axis"])
+            ground_axis(ground_normal, max_tilt_deg=max_tilt)
+        elif max_tilt is not None: ground_axis("down", max_tilt_deg=max_tilt)
     model = load_model(ckpt_or_model, device)
     n_views = int(model.n_views)
+    h_cam, h_source = _camera_height(camera_height, model) if scaling == "camera-height" else (None, None)
     gtsrc = _resolve_gt(data, layout, gt, files)
     if gtsrc is not None and files is not None and gtsrc.kind == "velodyne":
         keep = set(files)
         sel = [k for k, f in enumerate(gtsrc.names) if f in keep]
     else:
         sel = None
-    seqs = None if layout == "raw" else _gt_sequences(data, layout, depth_scale)
+    seqs = None if layout == "raw" else _gt_sequences(data, layout, depth_scale, need_K=scaling == "camera-height")
     chosen = None if seqs is None else select_frames(seqs, frames)
     settings = dict(data=str(data.resolve()), layout=layout, min_depth=float(min_depth), max_depth=float(max_depth),
-                    caps=caps, crop=crop, median_scaling=bool(median_scaling), low_texture_threshold=float(low_texture_threshold),
+                    caps=caps, crop=crop, median_scaling=scaling == "median", scaling=scaling,
+                    low_texture_threshold=float(low_texture_threshold),
                     gt=None if gtsrc is None else {"kind": gtsrc.kind, "path": str(getattr(gtsrc, "path", getattr(gtsrc, "root", ""))),
                                                    "names": hashlib.sha256("\n".join(gtsrc.names).encode()).hexdigest()[:12]},
                     files=None if files is None else hashlib.sha256("\n".join(files).encode()).hexdigest()[:12],
@@ -535,9 +659,14 @@ def evaluate_depth(ckpt_or_model, data, gt=None, files=None, min_depth: float = 
                               "names": hashlib.sha256("\n".join(picked).encode()).hexdigest()[:12]}
     if layout == "folder" or depth_scale is not None:
         settings["depth_scale"] = sorted({float(s.depth_scale) for s in seqs})
+    if scaling == "camera-height":
+        settings["camera_height"] = h_cam
+        settings["metric_fit"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in
+                                  sorted({**fit_kw, **({} if max_tilt is None else {"max_tilt_deg": max_tilt})}.items())}
+        settings["ground_normal"] = ground_normal if isinstance(ground_normal, str) else list(ground_normal)
 
     def compute():
-        accs = {c: DepthAccumulator(min_depth, c, crop, median_scaling, keep_per_image) for c in caps}
+        accs = {c: DepthAccumulator(min_depth, c, crop, keep_per_image=keep_per_image, scaling=scaling) for c in caps}
         n_missing = 0
         if layout == "raw":
             idx = range(len(gtsrc)) if sel is None else sel
@@ -554,34 +683,98 @@ def evaluate_depth(ckpt_or_model, data, gt=None, files=None, min_depth: float = 
                               [s.frames[j] for j in source_indices(i, len(s), n_views)]))
             if not items:
                 raise ValueError(f"{data}: none of the {len(chosen)} {'selected ' if frames is not None else ''}frames has a depth file")
+        def score(k, name, target, pred, scale=None, info=None, seq_acc=None, seq_scale=None):
+            "Add one image to every cap's accumulator (and to `seq_acc` at the main cap); False when it has no ground truth."
+            if layout == "raw":
+                g = gtsrc[k]
+                if g is None: return False
+            else:
+                s, i = k
+                g = read_gt_depth(s.depth[i], s.depth_scale)
+            lt = low_texture_mask(cv2.resize(target, g.shape[::-1], interpolation=cv2.INTER_AREA)
+                                  if target.shape[:2] != g.shape else target, low_texture_threshold)
+            subsets = {"low_texture": lt, "textured": ~lt}
+            if layout != "raw":
+                if s.moving is not None:
+                    mv = cv2.imread(str(s.moving[i]), cv2.IMREAD_GRAYSCALE)
+                    if mv is None: raise ValueError(f"{s.moving[i]}: not a readable mask PNG")
+                    mv = cv2.resize(mv, g.shape[::-1], interpolation=cv2.INTER_NEAREST) > 127
+                    subsets.update(moving=mv, static=~mv)
+            for acc in accs.values(): acc.add(g, pred, subsets, name=name, scale=scale, info=info)
+            if seq_acc is not None: seq_acc.add(g, pred, None, name=name, scale=seq_scale)
+            return True
+
+        seq_of = lambda it: "/".join(Path(it[1]).parts[:2]) if layout == "raw" else it[0][0].name
+        grounds, drives = {}, {}
+        if scaling == "camera-height":
+            # each sequence's road normal (metric.ground_axis); "travel": from the pose net on the scored frames' snippets
+            def snippet(it):
+                if layout != "raw":
+                    s, i = it[0]
+                    return _pose_snippet(s.frames, i, model.n_frames)
+                d = Path(it[2]).parent
+                if d not in drives: drives[d] = sorted(d.glob("*.png"))
+                return _pose_snippet(drives[d], drives[d].index(Path(it[2])), model.n_frames)
+            for seq in dict.fromkeys(seq_of(it) for it in items):
+                if ground_normal != "travel": grounds[seq] = ground_axis(ground_normal, max_tilt_deg=max_tilt); continue
+                if getattr(model, "pose_net", None) is None:
+                    warnings.warn(f"ground_normal: travel: {seq}: the model has no pose net; the road plane's normal is kept "
+                                  "within 20 degrees of the camera's down axis instead")
+                    grounds[seq] = {**ground_axis("down"), "source": "the camera's down axis (no pose net)", "fallback": "no pose net"}
+                    continue
+                tr = pose_translations(model, [snippet(it) for it in items if seq_of(it) == seq])
+                grounds[seq] = ground_axis("travel", tr, max_tilt, what=seq)
         bar = tqdm(total=len(items), desc="eval depth", unit="img", disable=not progress)
+        kept, calibs = [], {}
         for chunk in _batched(items, batch_size):
             imgs = [read_frames([it[2], *it[3]]) for it in chunk]
             preds = predict_depth_batch(model, [im[0] for im in imgs], [im[1:] for im in imgs])
-            for (k, name, _, _), im, pred in zip(chunk, imgs, preds):
-                if layout == "raw":
-                    g = gtsrc[k]
-                    if g is None: n_missing += 1; continue
-                else:
-                    s, i = k
-                    g = read_gt_depth(s.depth[i], s.depth_scale)
-                lt = low_texture_mask(cv2.resize(im[0], g.shape[::-1], interpolation=cv2.INTER_AREA)
-                                      if im[0].shape[:2] != g.shape else im[0], low_texture_threshold)
-                subsets = {"low_texture": lt, "textured": ~lt}
-                if layout != "raw":
-                    if s.moving is not None:
-                        mv = cv2.imread(str(s.moving[i]), cv2.IMREAD_GRAYSCALE)
-                        if mv is None: raise ValueError(f"{s.moving[i]}: not a readable mask PNG")
-                        mv = cv2.resize(mv, g.shape[::-1], interpolation=cv2.INTER_NEAREST) > 127
-                        subsets.update(moving=mv, static=~mv)
-                for acc in accs.values(): acc.add(g, pred, subsets, name=name)
+            for it, im, pred in zip(chunk, imgs, preds):
+                if scaling != "camera-height":
+                    if not score(it[0], it[1], im[0], pred): n_missing += 1
+                    continue
+                K = _raw_K(data, it[1], calibs) if layout == "raw" else it[0][0].K
+                Kp = resize_intrinsics(np.asarray(K, dtype=np.float64), im[0].shape[:2], pred.shape)
+                seq = seq_of(it)
+                try: fit = camera_height_scale(pred, Kp, h_cam, axis=grounds[seq]["axis"],
+                                               max_tilt_deg=grounds[seq]["max_tilt_deg"], **fit_kw)
+                except ValueError as e: fit = {"error": str(e)}
+                kept.append((it, pred, fit, seq))
             bar.update(len(chunk))
         bar.close()
+        extra = {}
+        if scaling == "camera-height":
+            by_seq = {}
+            for _, _, fit, seq in kept: by_seq.setdefault(seq, []).append(fit.get("scale"))
+            failed = [(it[1], fit["error"]) for it, _, fit, _ in kept if "error" in fit]
+            for seq, sc in by_seq.items():
+                if all(x is None for x in sc):
+                    raise ValueError(f"scaling: camera-height: no frame of {seq} has a ground plane in its predicted depth (e.g. "
+                                     f"{failed[0][0]}: {failed[0][1]}); pass metric_fit= (rows, max_tilt_deg, inlier_tol) or "
+                                     "score it with scaling 'median'")
+            seq_scales = {seq: sequence_scale(sc) for seq, sc in by_seq.items()}
+            seq_acc = DepthAccumulator(min_depth, float(max_depth), crop, keep_per_image=False, scaling="camera-height")
+            for chunk in _batched(kept, batch_size):
+                targets = read_frames([it[2] for it, _, _, _ in chunk])
+                for (it, pred, fit, seq), target in zip(chunk, targets):
+                    ok = "error" not in fit
+                    info = ({"height": fit["height"], "inliers": fit["inliers"], "tilt_deg": fit["tilt_deg"], "fit": "plane"}
+                            if ok else {"fit": "sequence median", "fit_error": fit["error"]})
+                    if not score(it[0], it[1], target, pred, fit["scale"] if ok else seq_scales[seq], info,
+                                 seq_acc, seq_scales[seq]): n_missing += 1
+            sm = seq_acc.result()
+            extra["camera_height"] = {"metres": h_cam, "source": h_source, "fit": settings["metric_fit"], "ground": grounds,
+                                      "n_fit_failed": len(failed), "fit_failed": [f"{n}: {e}" for n, e in failed[:10]],
+                                      "sequence_scales": seq_scales,
+                                      "sequence_median": {k: sm[k] for k in ("model", "n_images", "scale_error")}}
         res = {c: a.result() for c, a in accs.items()}
         main = res[float(max_depth)]
         out = {k: main[k] for k in ("model", "constant", "n_images", "n_empty", "scale_ratio", "subsets")}
+        if "scale_error" in main: out["scale_error"] = main["scale_error"]
+        out.update(extra)
         out["n_missing_gt"] = int(n_missing)
-        out["caps"] = {f"{c:g}": {k: r[k] for k in ("model", "constant", "n_images", "subsets")} for c, r in res.items()}
+        out["caps"] = {f"{c:g}": {k: r[k] for k in ("model", "constant", "n_images", "subsets", "scale_error") if k in r}
+                       for c, r in res.items()}
         if keep_per_image: out["per_image"] = main.get("per_image", [])
         return out
 
@@ -598,6 +791,10 @@ def format_depth_table(result: dict, name: str = "model", subsets: bool = True) 
         for who in ("model", "constant"):
             label = name if who == "model" else "constant depth (median scaled)"
             lines.append(f"| {label} | {cap} m | " + " | ".join(fmt(r[who][k]) for k in METRICS) + " |")
+    sm = (result.get("camera_height") or {}).get("sequence_median")
+    if sm:
+        lines.append(f"| {name}, sequence-median scale | {result['settings']['max_depth']:g} m | "
+                     + " | ".join(fmt(sm["model"][k]) for k in METRICS) + " |")
     if subsets:
         main = result.get("subsets", {})
         for key in [k for k in ("moving", "static", "low_texture", "textured", "all") if k in main]:
@@ -618,6 +815,36 @@ def markdown_table(rows, columns=None) -> str:
     out += ["| " + " | ".join(cell(r.get(c)) for c in columns) + " |" for r in rows]
     return "\n".join(out)
 
+def _scaling_words(r: dict) -> str:
+    "How a result was scaled, for the command line's first line."
+    s = r["settings"]
+    sc = s.get("scaling") or ("median" if s.get("median_scaling") else "none")
+    if sc == "median": return "median scaled"
+    if sc == "none": return "not scaled"
+    ch = r.get("camera_height") or {}
+    src = ch.get("source")
+    gr = list((ch.get("ground") or {}).values())
+    normal = ""
+    if gr:
+        where = sorted({f"within {g['max_tilt_deg']:g} deg of {g['source']}" for g in gr})
+        normal = ", the road's normal " + ("; ".join(where) if len(where) <= 2 else f"from {s.get('ground_normal')} ({len(gr)} sequences)")
+    return (f"scaled by the camera's height {s['camera_height']:g} m" + (f" (from {src})" if src and src != "argument" else "")
+            + " per frame" + normal)
+
+def scale_error_line(r: dict) -> str | None:
+    "One line on a result's scale error against the ground truth's median ratio (None under median scaling)."
+    if "scale_error" not in r: return None
+    e = r["scale_error"]
+    out = (f"scale vs the ground truth's median ratio: median |error| {100 * e['median_abs']:.1f}% (median {100 * e['median']:+.1f}%), "
+           f"{e['n_within_10']} of {e['n']} frames within 10%")
+    ch = r.get("camera_height")
+    if ch:
+        sm = ch["sequence_median"]
+        out += (f"; sequence-median scale: Abs Rel {sm['model']['abs_rel']:.4f}, {sm['scale_error']['n_within_10']} of "
+                f"{sm['scale_error']['n']} within 10%" + (f"; {ch['n_fit_failed']} frames without a ground plane took their "
+                                                         "sequence's median" if ch["n_fit_failed"] else ""))
+    return out
+
 def cli_eval_depth(argv: list[str] | None = None) -> int:
     "Evaluate a checkpoint's depth (Eigen protocol) and print the table; results cached in RUN/eval/depth_<key>.json."
     p = argparse.ArgumentParser(prog="epipolar-sfm eval-depth", description=cli_eval_depth.__doc__)
@@ -636,7 +863,23 @@ def cli_eval_depth(argv: list[str] | None = None) -> int:
     p.add_argument("--also-cap", type=float, nargs="*", default=[50.0], help="further caps to report (default: 50; none: --also-cap)")
     p.add_argument("--crop", default="auto", choices=["auto", "garg", "eigen", "none"],
                    help="auto: garg on KITTI raw, none on a frame folder or odometry root (the crop is KITTI's camera's)")
-    p.add_argument("--no-median-scaling", action="store_true", help="score the predicted depth unscaled (a metric net)")
+    p.add_argument("--scaling", default=None, choices=list(SCALINGS),
+                   help="median (default): each prediction times median(gt) / median(pred); camera-height: times the scale "
+                        "that the camera's height above the road gives it (a ground plane fitted to the lower rows of the "
+                        "predicted depth, see metric); none: the prediction as it is. Under camera-height and none the "
+                        "scale's error against the ground truth's median ratio is reported too")
+    p.add_argument("--camera-height", type=float, default=None, metavar="METRES",
+                   help="the camera's height above the road, for --scaling camera-height (implies it; default: RUN/metric.json)")
+    p.add_argument("--ground-rows", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
+                   help="camera-height: the image rows the ground plane is fitted on, as fractions of the height (default 0.55 1)")
+    p.add_argument("--ground-normal", nargs="+", default=None, metavar="travel | down | X Y Z",
+                   help="camera-height: keep the plane's normal near: travel (default: the road's normal that the direction "
+                        "of travel of the run's pose net on the scored frames gives, metric.travel_axis), down (the "
+                        "camera's down axis), or X Y Z (the road's normal measured for the mount, metric.measure_camera_mount)")
+    p.add_argument("--ground-max-tilt", type=float, default=None, metavar="DEG",
+                   help="camera-height: the largest angle between the plane's normal and that direction (default 1 for "
+                        "travel, 20 for down or X Y Z)")
+    p.add_argument("--no-median-scaling", action="store_true", help="the same as --scaling none")
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
     p.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda, cuda:1 ...")
     p.add_argument("--out-dir", default=None, help="folder for the result JSON (default: RUN/eval)")
@@ -644,8 +887,21 @@ def cli_eval_depth(argv: list[str] | None = None) -> int:
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the result JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
+    scaling = a.scaling
+    if a.no_median_scaling:
+        if scaling not in (None, "none"):
+            raise ValueError(f"--no-median-scaling: it is --scaling none, and contradicts --scaling {scaling}")
+        scaling = "none"
+    if scaling is None: scaling = "camera-height" if a.camera_height is not None else "median"
+    if a.camera_height is not None and scaling != "camera-height":
+        raise ValueError(f"--camera-height: used by --scaling camera-height only, not by --scaling {scaling}")
+    fit = {k: v for k, v in (("rows", a.ground_rows), ("max_tilt_deg", a.ground_max_tilt)) if v is not None}
+    normal = None if a.ground_normal is None else parse_ground_normal(a.ground_normal)
+    if (fit or normal is not None) and scaling != "camera-height":
+        raise ValueError(f"--ground-rows, --ground-normal, --ground-max-tilt: used by --scaling camera-height only, not by --scaling {scaling}")
     r = evaluate_depth(a.checkpoint, a.data, gt=a.gt, min_depth=a.min_depth, max_depth=a.max_depth, extra_caps=a.also_cap,
-                       crop=None if a.crop == "none" else a.crop, median_scaling=not a.no_median_scaling,
+                       crop=None if a.crop == "none" else a.crop, scaling=scaling, camera_height=a.camera_height,
+                       metric_fit=fit or None, ground_normal=normal,
                        batch_size=a.batch_size, device=a.device, cache=not a.no_cache, force=a.force,
                        out_dir=a.out_dir, progress=not a.no_progress, frames=a.frames, depth_scale=a.depth_scale)
     ck = r["checkpoint"]
@@ -655,8 +911,8 @@ def cli_eval_depth(argv: list[str] | None = None) -> int:
           + (f", {r['n_missing_gt']} without ground truth" if r.get("n_missing_gt") else "")
           + (f", {r['n_empty']} with none inside the caps" if r.get("n_empty") else "")
           + f"; crop {s.get('crop') or 'none'}, {s['min_depth']:g}-{s['max_depth']:g} m, "
-          + ("median scaled" if s.get("median_scaling") else "not scaled")
-          + (" [cached]" if r["cached"] else ""))
+          + _scaling_words(r) + (" [cached]" if r["cached"] else ""))
     print(format_depth_table(r, name=str(ck.get("variant") or "model")))
+    if (line := scale_error_line(r)): print(line)
     if r.get("path"): print(f"wrote {r['path']}" if not r["cached"] else f"read {r['path']}")
     return 0

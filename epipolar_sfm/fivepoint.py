@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import ast
 import contextlib
+import ctypes
 import hashlib
+import heapq
 import importlib
 import json
 import multiprocessing as mp
@@ -119,8 +121,9 @@ def match_features(desc_t: np.ndarray, desc_s: np.ndarray, ratio: float = 0.8, m
         ai = a[i0:i0 + block]; n = len(ai); r = np.arange(n)
         aa = (ai * ai).sum(1)
         d = ai @ m2bT; d += bb                          # squared distances minus |a_i|^2, (n, ns)
-        if mutual:                                      # nearest target of every source descriptor
-            cb = d.argmin(0); cd = d[cb, np.arange(ns)] + aa[cb]
+        if mutual:                                      # nearest target of every source descriptor: the first
+            cb = cv2.transpose(d).argmin(1)             # minimum of each column, as d.argmin(0) finds it, 3x faster
+            cd = d[cb, np.arange(ns)] + aa[cb]
             upd = cd < col_d
             col_best[upd], col_d[upd] = cb[upd] + i0, cd[upd]
         j = d.argmin(1)
@@ -255,22 +258,57 @@ def _load_frame(path, image_size, size):
         raise ValueError(f"frame size {g.shape} != {tuple(image_size)} (the size K belongs to): {path}")
     return _resize(g, size)
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3            # glibc's mallopt parameters (malloc.h)
+
+def _keep_freed_memory():
+    """In a worker process (glibc only; elsewhere nothing): keep freed memory for reuse instead of giving it back to
+    the system (no heap trimming below 256 MiB, no mmap for blocks under 32 MiB). SIFT allocates and frees tens of
+    MiB per frame; given back, every frame faults in fresh zeroed pages: about 11,700 page faults per frame at
+    832x251 and 1.2-2 times the CPU time per frame (`bench/prepare.py`). A worker then holds its largest frame's buffers until
+    its pool ends."""
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL(None)                         # the C library this process runs on; no mallopt: nothing
+        libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20); libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+
 def _worker_init():
+    _keep_freed_memory()
     cv2.setNumThreads(1)
     with contextlib.suppress(Exception): torch.set_num_threads(1)
 
-def _run_chunk(job: dict) -> dict:
-    """Worker: estimate the pairs `job['units']` (k, 2) of one chunk, detecting each frame once; write the
-    results atomically to `job['path']` and return a small summary."""
-    est = job["est"]
-    feats = {}
-    for f in sorted({int(i) for u in job["units"] for i in u}):
-        try:
-            g = _load_frame(job["frames"][f], job["image_size"], job["size"])
-            feats[f] = ("constant image: no texture", None) if int(g.max()) - int(g.min()) < 2 else \
-                       (None, detect_features(g, est["max_features"]))
-        except Exception as e:                                      # one bad frame fails only its pairs
-            feats[f] = (f"bad frame: {' '.join(str(e).split())[:200]}", None)
+def _frame_features(path, image_size, size, max_features: int):
+    """`(reason, Features)` of one frame: reason "" and its SIFT features, or the reason it has none (it cannot be
+    read, or has no texture) and None. Never raises: one bad frame fails only its pairs."""
+    try:
+        g = _load_frame(path, image_size, size)
+        if int(g.max()) - int(g.min()) < 2: return "constant image: no texture", None
+        return "", detect_features(g, max_features)
+    except Exception as e:
+        return f"bad frame: {' '.join(str(e).split())[:200]}", None
+
+def _pack(reason: str, f):
+    """A frame's `(reason, Features)` for the trip between processes: `(reason, xy, desc)`. OpenCV's SIFT
+    descriptors hold whole numbers in [0, 255], so they travel as uint8 (a quarter of the bytes, exactly the
+    same values); any other descriptor travels as float32."""
+    if f is None: return reason, None, None
+    d = f.desc
+    if d.size == 0 or (d.min() >= 0 and d.max() <= 255):
+        d8 = d.astype(np.uint8)
+        if np.array_equal(d8, d): d = d8
+    return reason, f.xy, d
+
+def _unpack(p) -> tuple:
+    reason, xy, desc = p
+    return reason, None if xy is None else Features(xy, np.asarray(desc, np.float32))
+
+def _chunk_frames(job: dict) -> list:
+    "The frame indices a chunk's units use, sorted."
+    return sorted({int(i) for u in job["units"] for i in u})
+
+def _estimate_units(job: dict, feats: dict) -> dict:
+    """Estimate the pairs `job['units']` (k, 2) of one chunk from the features `feats` `{frame: (reason, Features)}`
+    of its frames; write the results atomically to `job['path']` and return a small summary (`cpu`: seconds of
+    this process's CPU time it took)."""
+    cpu0, est = time.process_time(), job["est"]
     n = len(job["units"])
     out = dict(units=np.asarray(job["units"], np.int64).reshape(n, 2), ok=np.zeros(n, bool),
                R=np.full((n, 3, 3), np.nan), t=np.full((n, 3), np.nan), inliers=np.zeros(n, np.int32),
@@ -289,7 +327,26 @@ def _run_chunk(job: dict) -> dict:
         if res.ok: out["R"][k], out["t"][k] = res.R, res.t
     out["reason"] = out["reason"].astype(str)
     _write_npz(job["path"], out)
-    return dict(path=str(job["path"]), n=n, n_ok=int(out["ok"].sum()))
+    return dict(path=str(job["path"]), n=n, n_ok=int(out["ok"].sum()), cpu=time.process_time() - cpu0)
+
+def _detect_frames(job: dict) -> dict:
+    "Worker: `feats`, the features of the frames `job['frames']` `{index: path}` packed (`_pack`) by index, and `cpu`."
+    cpu0 = time.process_time()
+    feats = {int(i): _pack(*_frame_features(p, job["image_size"], job["size"], job["est"]["max_features"]))
+             for i, p in job["frames"].items()}
+    return dict(feats=feats, cpu=time.process_time() - cpu0)
+
+def _match_chunk(job: dict) -> dict:
+    "Worker: `_estimate_units` of a chunk whose frames' features travel with it (`job['feats']`, packed)."
+    return _estimate_units(job, {int(i): _unpack(p) for i, p in job["feats"].items()})
+
+def _run_chunk(job: dict) -> dict:
+    "Worker: detect the frames of one chunk (each once) and estimate its pairs (`_estimate_units`)."
+    cpu0, est = time.process_time(), job["est"]
+    feats = {f: _frame_features(job["frames"][f], job["image_size"], job["size"], est["max_features"])
+             for f in _chunk_frames(job)}
+    r = _estimate_units(job, feats)
+    return dict(r, cpu=time.process_time() - cpu0)
 
 def _write_npz(path, arrays: dict):
     "Write `arrays` to `path` atomically; an OSError (a full disk) names `path` and leaves nothing under it."
@@ -371,14 +428,19 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                           progress: bool = True, ratio: float = 0.8, mutual: bool = True, method: str = "magsac",
                           threshold: float = 0.5, prob: float = 0.999, max_iters: int = 1000,
                           min_matches: int = 20, min_inliers: int = 15, min_parallax: float = 0.5,
-                          max_features: int = 8000, mp_context: str | None = None):
+                          max_features: int = 8000, mp_context: str | None = None, per_frame: bool = True):
     """Compute E_{t->s}, T_{t->s} for every `(t, s)` in `pairs` (indices into `frames`, a list of image paths of
     one camera with intrinsics `K` `(3, 3)` at their original size) and store them in `out_path` (.npz).
 
     `size=(H, W)` resizes every frame first (None: original resolution); thresholds are in pixels of that size.
     `workers` processes (default: all cores; 0 = run in this process). Resumable: a killed run, rerun with
     the same arguments, computes only what is missing. Returns the `EssentialCache` (its `stats` say what was
-    computed now).
+    computed now, `frames_detected` how many SIFT detections that took, `cpu_seconds` the CPU time of the work in
+    the processes that did it).
+
+    `per_frame=True` (default) detects every frame once for all its pairs; `per_frame=False` lets each chunk of
+    pairs detect its own frames (a frame on the border of two chunks twice; with `chunk_size=1` both frames of
+    every pair: the per-pair path). Both give the same results; only the time differs (`bench/prepare.py`).
 
     Robust to what long runs meet: a cache file that cannot be read (truncated, corrupt, another format version)
     is rebuilt with a warning; one built with other settings is kept (ValueError saying what differs) unless
@@ -424,7 +486,8 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
             warnings.warn(f"{out_path}: unreadable five-point cache ({e.why}); building it again")
         else:
             if cache.config_hash == chash or _covers(cache, cfg, frames, pairs):
-                cache.stats = dict(n_pairs=len(pairs), n_computed=0, n_resumed=len(pairs), seconds=time.time() - t_start)
+                cache.stats = dict(n_pairs=len(pairs), n_computed=0, n_resumed=len(pairs), frames_detected=0,
+                                   seconds=time.time() - t_start)
                 return cache
             prior = _extendable(cache, cfg, frames)
             if prior is not None:                  # same frames and settings, other pairs: add only the missing ones
@@ -472,34 +535,51 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
         from tqdm.auto import tqdm
         bar = tqdm(total=len(pairs), initial=round(n_resumed_units * per_unit), desc=f"five-point {out_path.name}",
                    unit="pair", smoothing=0.1, file=sys.stderr)
-    n_crashed = 0
+    n_crashed = n_detected = 0
+    cpu = 0.0                                            # CPU seconds of the work, in whichever process
     stack = contextlib.ExitStack()
     try:
         first_pool = None
         if workers > 0 and queue:
-            ctx, run_chunk, init = _pool_context(mp_context)
+            ctx, fns, init = _pool_context(mp_context)
             stack.enter_context(_single_threaded_children())
             first_pool = start_workers(min(workers, len(queue)), ctx, init, what=f"five-point cache {out_path.name}")
             if first_pool is None: workers = 0                  # warned once: work in this process
-        if workers == 0 or not queue:
+        if (workers == 0 or not queue) and not per_frame:
             for job in queue:
                 r = _run_chunk(job)
+                n_detected += len(_chunk_frames(job)); cpu += r["cpu"]
+                if bar: bar.update(round(r["n"] * per_unit))
+        elif workers == 0 or not queue:                         # in this process: each frame detected once
+            cf = [_chunk_frames(job) for job in queue]
+            left, held = Counter(f for fs in cf for f in fs), {}
+            for job, fs in zip(queue, cf):
+                cpu0 = time.process_time()
+                for f in fs:
+                    if f not in held:
+                        held[f] = _frame_features(str(frames[f]), image_size, size, est["max_features"]); n_detected += 1
+                cpu += time.process_time() - cpu0
+                r = _estimate_units(job, {f: held[f] for f in fs}); cpu += r["cpu"]
+                for f in fs:                                    # the last chunk that needs a frame frees it
+                    left[f] -= 1
+                    if left[f] == 0: del held[f]
                 if bar: bar.update(round(r["n"] * per_unit))
         else:
             n_done_now = 0
 
             def run_round(jobs, n_workers, pool=None):
-                "Run jobs in one pool; return the jobs whose worker died and those that raised."
-                nonlocal n_done_now
+                "Run jobs in one pool, each detecting its own frames; return the jobs whose worker died, those that raised."
+                nonlocal n_done_now, n_detected, cpu
                 died, raised = [], []
                 pool = pool or ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)), mp_context=ctx,
                                                    initializer=_by_module("_worker_start"), initargs=(init,))
                 try:
-                    futs = {pool.submit(run_chunk, job): job for job in jobs}
+                    futs = {pool.submit(fns["chunk"], job): job for job in jobs}
+                    n_detected += sum(len(_chunk_frames(job)) for job in jobs)
                     for fu in _as_done(futs):
                         try:
                             r = fu.result()
-                            n_done_now += 1
+                            n_done_now += 1; cpu += r["cpu"]
                             if bar: bar.update(round(r["n"] * per_unit))
                         except BrokenProcessPool: died.append(futs[fu])
                         except OSError: raise                   # a write failed (full disk): stop, name the file
@@ -509,6 +589,76 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
                     _remove_stale_temporaries(parts, ".chunk_*")
                     raise
                 pool.shutdown(wait=True)
+                return died, raised
+
+            def run_per_frame(jobs, pool):
+                """Run jobs in one pool, detecting every frame once: detection tasks of a few frames, in the order
+                the chunks first need them, and one matching task per chunk as soon as its frames are in (their
+                features travel with it). Returns what `run_round` does, the unfinished jobs (died, raised)."""
+                nonlocal n_done_now, n_detected, cpu
+                cf = [_chunk_frames(job) for job in jobs]
+                users = {}
+                for c, fs in enumerate(cf):
+                    for f in fs: users.setdefault(f, []).append(c)
+                order = list(users)                             # frames by the first chunk that needs them
+                left = {f: len(cs) for f, cs in users.items()}  # chunks not yet sent that need the frame
+                missing = [len(fs) for fs in cf]                # frames of each chunk not detected yet
+                blk = max(1, min(2, -(-len(order) // (4 * n_pool))))
+                blocks = [order[i:i + blk] for i in range(0, len(order), blk)][::-1]
+                cap = max(64, 4 * max(len(fs) for fs in cf))    # frames held at most, unless the pairs need more
+                held, ready, inflight, finished = {}, [], {}, set()
+                n_pending, broken, failed = 0, False, {}
+                try:
+                    while (blocks or ready or inflight) and not broken:
+                        try:
+                            while ready and len(inflight) < 2 * n_pool:      # matching first: it frees memory
+                                c = heapq.heappop(ready)
+                                job = dict(jobs[c], feats={f: held[f] for f in cf[c]})
+                                inflight[pool.submit(fns["match"], job)] = ("match", c)
+                                for f in cf[c]:
+                                    left[f] -= 1
+                                    if left[f] == 0: del held[f]
+                            while blocks and len(inflight) < 2 * n_pool and (len(held) + n_pending < cap or n_pending == 0):
+                                fs = blocks.pop()
+                                job = dict(base, frames={f: str(frames[f]) for f in fs})
+                                inflight[pool.submit(fns["detect"], job)] = ("detect", fs)
+                                n_pending += len(fs); n_detected += len(fs)
+                        except BrokenProcessPool: broken = True; break
+                        if not inflight: break
+                        for fu in wait(inflight, return_when=FIRST_COMPLETED)[0]:
+                            kind, x = inflight.pop(fu)
+                            try: r = fu.result()
+                            except BrokenProcessPool: broken = True; continue
+                            except OSError: raise               # a write failed (full disk): stop, name the file
+                            except Exception as e:              # the chunk, or every chunk of the frames
+                                for c in ([x] if kind == "match" else {c for f in x for c in users[f]}):
+                                    failed.setdefault(c, e)
+                                if kind == "detect": n_pending -= len(x)
+                                continue
+                            cpu += r["cpu"]
+                            if kind == "match":
+                                finished.add(x); n_done_now += 1
+                                if bar: bar.update(round(r["n"] * per_unit))
+                                continue
+                            n_pending -= len(x)
+                            for f, p in r["feats"].items():
+                                held[f] = p
+                                for c in users[f]:
+                                    missing[c] -= 1
+                                    if missing[c] == 0 and c not in failed: heapq.heappush(ready, c)
+                            for f in x:                          # a frame whose chunks all failed is not kept
+                                if all(c in failed for c in users[f]): held.pop(f, None)
+                except BaseException:                           # Ctrl-C or a failed write: stop the workers now
+                    stop_workers(pool)
+                    _remove_stale_temporaries(parts, ".chunk_*")
+                    raise
+                for fu, (kind, x) in inflight.items():          # chunks that finished as the pool broke
+                    if kind == "match" and fu.done() and not fu.cancelled() and fu.exception() is None:
+                        finished.add(x); n_done_now += 1; cpu += fu.result()["cpu"]
+                        if bar: bar.update(round(fu.result()["n"] * per_unit))
+                pool.shutdown(wait=True)
+                raised = [(jobs[c], e) for c, e in sorted(failed.items(), key=lambda ce: ce[0]) if c not in finished]
+                died = [jobs[c] for c in range(len(jobs)) if c not in finished and c not in failed]
                 return died, raised
 
             def record_crash(job):
@@ -521,9 +671,10 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
 
             # Round 1: everything, in parallel, in the pool that `start_workers` checked. A worker that dies takes
             # the pool's unfinished chunks with it, so those are rerun one at a time in a pool of their own
-            # ("isolated"): first whole, then pair by pair; a pair that kills its isolated worker twice is recorded
-            # as failed. If the workers start but no chunk at all ever finishes, stop and keep the parts.
-            died, raised = run_round(queue, workers, first_pool)
+            # ("isolated"), each detecting its own frames: first whole, then pair by pair; a pair that kills its
+            # isolated worker twice is recorded as failed. If the workers start but no chunk at all ever finishes,
+            # stop and keep the parts.
+            died, raised = run_per_frame(queue, first_pool) if per_frame else run_round(queue, workers, first_pool)
             isolated = [make_job(j["units"], 1) for j in died + [j for j, _ in raised]]
             while isolated:
                 job = isolated.pop(0)
@@ -577,20 +728,22 @@ def build_essential_cache(frames, K, pairs, out_path, size=(128, 416), workers: 
     secs = time.time() - t_start
     cache.stats = dict(n_pairs=M, n_units=len(units), n_computed=round(n_new * per_unit),
                        n_resumed=round(n_resumed_units * per_unit), units_computed=n_new,
-                       n_crashed=n_crashed, seconds=secs, pairs_per_s=M / secs if n_resumed_units == 0 else None)
+                       n_crashed=n_crashed, frames_detected=n_detected, cpu_seconds=cpu, seconds=secs,
+                       pairs_per_s=M / secs if n_resumed_units == 0 else None)
     return cache
 
 def _pool_context(mp_context):
     """Start method (default: 'forkserver' where it exists, with this module preloaded once, else 'spawn';
     never plain 'fork', which can deadlock a process that already runs OpenCV or torch threads) and the
-    worker functions by module path, so that workers can import them even when called from a notebook."""
+    worker functions (a whole chunk, a detection task, a matching task) by module path, so that workers can
+    import them even when called from a notebook."""
     import importlib
     m = importlib.import_module("epipolar_sfm.fivepoint")
     method = mp_context or ("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
     if method == "fork": raise ValueError("mp_context: 'fork' is refused (deadlocks after OpenCV/torch threads); use 'spawn' or 'forkserver'")
     ctx = mp.get_context(method)
     if method == "forkserver": ctx.set_forkserver_preload(["epipolar_sfm.fivepoint"])
-    return ctx, m._run_chunk, m._worker_init
+    return ctx, dict(chunk=m._run_chunk, detect=m._detect_frames, match=m._match_chunk), m._worker_init
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 

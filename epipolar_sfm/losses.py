@@ -173,6 +173,7 @@ class LossConfig:
     automask: bool = False              # monodepth2: drop pixels that the unwarped source already explains better
     automask_threshold: float | None = None  # mask only where the unwarped error is also below this (None: monodepth2)
     still_threshold: float | None = None  # leave out pixels that the unwarped source matches within this (mean L1; None: off)
+    flow_mask: bool = False             # leave out pixels that dense flow shows moving on their own (the loader's `keep`, see `moving`)
     reg_warmup_steps: int = 0           # lambda_smooth and lambda_depth ramp linearly from 0 over these training steps (0: off)
     lambda_pose_prior: float = 0.0      # weight of the five-point pose prior (beyond the paper; 0: off), see `pose_prior_loss`
     pose_prior_steps: int = 0           # the prior's weight falls linearly to 0 over these training steps (0: it stays)
@@ -278,11 +279,12 @@ def _dssim_map(tgt, tgt_stats, ys, G, B, C, h, w_):
     ssim_map = ((2 * mu_x * mu_y + C1) * (2 * s_xy + C2)) / ((mu_x * mu_x + mu_y * mu_y + C1) * (s_x + s_y + C2))
     return ((1 - ssim_map) / 2).clamp(0, 1).mean(2).reshape(G * B, 1, h, w_)
 
-def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
+def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1, keeps=None):
     """Photometric and SSIM terms of G (scale, source) pairs at one resolution, batched as G*B.
 
     tgt `(B,3,h,w)`; srcs, depths: lists of G `(B,3,h,w)` / `(B,1,h,w)`; poses, E: lists of G `(B,4,4)` /
-    `(B,3,3)`; ok: list of G `(B,)` bool or None; the pairs are scale-major, S sources per scale.
+    `(B,3,3)`; ok: list of G `(B,)` bool or None; keeps: None or a list of G `(B,1,h,w)` bool (False: the pixel is
+    left out of the photometric terms); the pairs are scale-major, S sources per scale.
     Returns the sums over pairs of the per-pair means, and stats."""
     G, (B, C, h, w_) = len(srcs), tgt.shape
     cat = lambda xs: torch.cat(xs, 0)
@@ -294,6 +296,7 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
     if cfg.still_threshold is not None:   # pixels the frames leave unchanged (a car that drives with the camera): out
         moved = (tgt[None] - torch.stack(srcs[:S])).abs().mean(2, keepdim=True) >= cfg.still_threshold   # (S, B, 1, h, w)
         valid = valid & moved.repeat(G // S, 1, 1, 1, 1).reshape(G * B, 1, h, w_)    # once per source, not per scale
+    if keeps is not None: valid = valid & torch.cat(keeps, 0)          # pixels that move on their own: out
     m = valid.to(err.dtype)
     # mean over the valid pixels of each image, then over the batch (every image weighs the same, and a batch
     # split across DDP ranks averages to the same loss), summed over the pairs
@@ -337,9 +340,11 @@ def _pair_terms(tgt, tgt_stats, srcs, depths, poses, K, E, ok, cfg, S=1):
 
 def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: torch.Tensor,
                E: torch.Tensor | None = None, E_ok: torch.Tensor | None = None,
-               cfg: LossConfig | None = None, prior_T: torch.Tensor | None = None):
+               cfg: LossConfig | None = None, prior_T: torch.Tensor | None = None, keep: torch.Tensor | None = None):
     """The training objective (paper eq. 8) and its separate terms; see the interface above.
 
+    `keep` `(B, S, 1, H, W)` bool (optional): False where a pixel of the target is left out of the photometric and SSIM
+    terms of source s (the loader's flow mask, `LossConfig.flow_mask`), at every scale.
     Returns `(total, terms)`: scalar tensor with gradient, dict of detached scalars."""
     cfg = LossConfig() if cfg is None else cfg
     if not isinstance(cfg, LossConfig): raise ValueError(f"cfg: expected a LossConfig, got {type(cfg).__name__}")
@@ -371,6 +376,9 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
     if cfg.lambda_pose_prior > 0 and prior_T is None:
         raise ValueError("prior_T: required (B, S, 4, 4), the five-point poses, when cfg.lambda_pose_prior > 0")
     if prior_T is not None: check_tensor(prior_T, "prior_T", (B, S, 4, 4), finite=False)
+    if keep is not None:
+        check_tensor(keep, "keep", (B, S, 1, H, W), finite=False)
+        keep = keep.bool()
 
     with torch.autocast(target.device.type, enabled=False):
         f32 = lambda x: x.float()
@@ -384,24 +392,29 @@ def total_loss(target: torch.Tensor, sources, disps, poses: torch.Tensor, K: tor
         Ts = [poses[:, s] for s in range(S)]
         Es = [E[:, s] for s in range(S)] if cfg.epipolar else [None] * S
         oks = [E_ok[:, s] if E_ok is not None else None for s in range(S)]
-        groups = []                                          # (tgt, srcs, depths, poses, K, E, ok) per resolution
+        groups = []                                          # (tgt, srcs, depths, poses, K, E, ok, keeps) per resolution
         D_by_scale, d_by_scale = [], []
         for l in range(n_scales):
             hw = (H, W) if cfg.multiscale == "upsample" else tuple(passes[0][l].shape[-2:])
             d_l = [_upsample(p[l], hw) for p in passes]
             D_l = [disp_to_depth(d, cfg.min_disp) for d in d_l]
             d_by_scale.append(d_l); D_by_scale.append(D_l)
+            kp = None
+            if keep is not None:                             # nearest: a pixel is out where its full-resolution one is
+                kp = [keep[:, s] if hw == (H, W) else F.interpolate(keep[:, s].float(), size=hw, mode="nearest").bool()
+                      for s in range(S)]
             pairs = ([D_l[pass_of(s)] for s in range(S)], Ts, Es, oks)
             if cfg.multiscale == "upsample" and groups:      # all scales share the full resolution: one batch
-                for acc, new in zip(groups[0][1:], ([*sources], *pairs)): acc.extend(new)
+                for acc, new in zip(groups[0][1:6], ([*sources], *pairs)): acc.extend(new)
+                if kp is not None: groups[0][7].extend(kp)
             else:
                 tgt_l = _resize(target, hw)
                 K_l = K if hw == (H, W) else resize_intrinsics(K, (H, W), hw)
-                groups.append((tgt_l, [_resize(s, hw) for s in sources], *[list(x) for x in pairs], K_l))
+                groups.append((tgt_l, [_resize(s, hw) for s in sources], *[list(x) for x in pairs], K_l, kp))
         n_pairs = 0
-        for tgt_g, srcs_g, D_g, T_g, E_g, ok_g, K_g in groups:
+        for tgt_g, srcs_g, D_g, T_g, E_g, ok_g, K_g, kp_g in groups:
             stats = _ssim_stats(tgt_g) if cfg.ssim else None
-            p, q, ws, wc, vs = _pair_terms(tgt_g, stats, srcs_g, D_g, T_g, K_g, E_g, ok_g, cfg, S)
+            p, q, ws, wc, vs = _pair_terms(tgt_g, stats, srcs_g, D_g, T_g, K_g, E_g, ok_g, cfg, S, kp_g)
             photo, ssim_t, w_sum, w_cnt, v_sum = photo + p, ssim_t + q, w_sum + ws, w_cnt + wc, v_sum + vs
             n_pairs += len(srcs_g)
         for l in range(n_scales):

@@ -4,8 +4,8 @@
 
 # %% auto #0
 __all__ = ['P3', 'T2', 'PAPER_CLAIMS', 'results_root', 'read_study', 'study_minutes', 'study_setting', 'study_markdown',
-           'curves_markdown', 'demo_markdown', 'claim_table', 'verdict_summary', 'claim_markdown', 'status_markdown',
-           'studies', 'provenance_table', 'provenance_markdown', 'figure']
+           'curves_markdown', 'demo_markdown', 'own_footage_markdown', 'claim_table', 'verdict_summary',
+           'claim_markdown', 'status_markdown', 'studies', 'provenance_table', 'provenance_markdown', 'figure']
 
 # %% ../nbs/15_report.ipynb #be63ca34
 import json
@@ -80,6 +80,22 @@ def demo_markdown(root=None) -> str:
                              p["batch_size"], p["width"])
     return md + (f"\nThe whole demo: {study_minutes(meta):.1f} min on {inv.get('cpu') or 'an unrecorded CPU'} "
                  f"({inv.get('cores')} cores), {str(inv.get('date'))[:10]}, commit {inv.get('commit')}.\n")
+
+def own_footage_markdown(folder) -> str:
+    """The table of `bench/own_footage.py`'s `results.csv` (one row per footage) with the line that says how it was
+    measured (its `meta.json`)."""
+    folder = Path(folder)
+    for f in ("results.csv", "meta.json"):
+        if not (folder / f).is_file(): raise FileNotFoundError(f"{folder / f}: written by `python bench/own_footage.py --results {folder}`")
+    df, meta = pd.read_csv(folder / "results.csv"), json.loads((folder / "meta.json").read_text())
+    lines = ["| footage | frames | followers | moving | loss | steps | minutes | Abs Rel | RMSE | δ<1.25 | constant depth |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    pct = lambda x: "" if pd.isna(x) else f"{100 * x:.1f}%"
+    for _, r in df.iterrows():
+        loss = ", ".join(f"{k}={v}" for k, v in json.loads(r["loss"]).items())
+        lines.append(f"| {r['footage']} | {r['frames']} | {pct(r['followers'])} | {pct(r['moving'])} | {loss} | {r['steps']} | "
+                     f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |")
+    return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + "\n".join(lines) + "\n")
 
 # %% ../nbs/15_report.ipynb #e9e0a265
 P3, T2 = PAPER_TABLE3, PAPER_TABLE2
@@ -189,9 +205,11 @@ def status_markdown(root=None) -> str:
 
 # %% ../nbs/15_report.ipynb #b33d13fd
 def studies(root=None) -> list:
-    "Every study folder under `results/` (any depth: a folder with a meta.json and a results.csv), in path order."
+    """Every ablation study under `results/` (any depth: a folder with a meta.json and a results.csv, whose meta.json
+    names no other `kind`: the benchmarks' results folders say theirs), in path order."""
     res = results_root(root)
-    return sorted(p.parent for p in res.rglob("meta.json") if (p.parent / "results.csv").is_file())
+    kind = lambda p: json.loads(p.read_text()).get("kind", "ablation")
+    return sorted(p.parent for p in res.rglob("meta.json") if (p.parent / "results.csv").is_file() and kind(p) == "ablation")
 
 def provenance_table(root=None) -> "pd.DataFrame":
     """Per study of `results/` (every folder with a `meta.json`, the demo's too): the command that reproduces it, the

@@ -36,21 +36,23 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from .core import atomic_path, atomic_write_text, atomic_write_verified, finite_checks, folder_lock, get_device, tqdm
-from .data import KittiRaw, SnippetDataset, collate_snippets, depth_partner, detect_layout, open_dataset
+from .data import (KittiRaw, SnippetDataset, collate_snippets, dataset_footage, depth_partner, detect_layout,
+                               open_dataset)
 from .geometry import chain_poses, inverse_warp, pose_vec2mat
 from .kitti import read_image, write_poses
 from .losses import LossConfig, disp_to_depth, total_loss
+from .moving import choose_loss
 from .nets import NetConfig, Variant, depth_passes, variant
 
 # %% auto #0
 __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE_EXTS', 'TrainConfig', 'lr_at',
            'resolve_precision', 'Nets', 'save_checkpoint', 'read_checkpoint', 'checkpoint_path', 'TrainState',
            'checkpoint_candidates', 'find_resume', 'restore', 'init_weights', 'ResumableSampler', 'SeededDataset',
-           'build_datasets', 'make_loader', 'paired_init', 'build_nets', 'train_step', 'Checkpoints', 'validate',
-           'RunLog', 'read_log', 'Reporter', 'validation_stage', 'TrainingDiverged', 'train', 'TrainedModel',
-           'load_checkpoint', 'predict_depth_tensor', 'predict_depth', 'predict_pose', 'field_comments',
-           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'colorize', 'predict_sequence',
-           'cli_predict', 'refine_config', 'refine', 'cli_refine']
+           'build_datasets', 'footage_config', 'make_loader', 'paired_init', 'build_nets', 'train_step', 'Checkpoints',
+           'validate', 'RunLog', 'read_log', 'Reporter', 'validation_stage', 'TrainingDiverged', 'train',
+           'TrainedModel', 'load_checkpoint', 'predict_depth_tensor', 'predict_depth', 'predict_pose', 'field_comments',
+           'train_arg_parser', 'config_from_args', 'cli_train', 'read_inputs', 'input_fps', 'inputs_K',
+           'predict_sequence', 'cli_predict', 'refine_config', 'refine', 'cli_refine']
 
 # %% ../nbs/07_train.ipynb #db6cab84
 @dataclass
@@ -67,6 +69,7 @@ class TrainConfig:
     variant: str = "final"             # the paper's variant: final, no-epi, single-view, first-order, sfmlearner, three-view, three-view-large
     net: dict = field(default_factory=dict)    # overrides of the variant's NetConfig, e.g. width=0.25 (channel multiplier)
     loss: dict = field(default_factory=dict)   # overrides of the variant's LossConfig, e.g. epipolar_scale=100 lambda_smooth=0.1
+    footage: str = "auto"              # auto: add the loss switches that prepare's measurement of the footage calls for (`moving.choose_loss`), unless `loss` sets them; off: the loss as given
     size: tuple = (128, 416)           # height and width of the training snippets, pixels
     batch_size: int = 4                # snippets per step, over all DDP processes together
     n_frames: int = 3                  # frames per snippet, the target in the middle
@@ -108,7 +111,7 @@ class TrainConfig:
         self.debug_nan_steps = [int(s) for s in self.debug_nan_steps]
         choices = dict(layout=("auto", "raw", "odometry", "sfmlearner", "folder"), precision=("auto", "fp32", "bf16", "fp16"),
                        memory_format=("auto", "nchw", "channels_last"), schedule=("constant", "cosine", "step"),
-                       tensorboard=("auto", "on", "off"))
+                       tensorboard=("auto", "on", "off"), footage=("auto", "off"))
         for k, allowed in choices.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"TrainConfig.{k}: expected one of {', '.join(allowed)}; got {getattr(self, k)!r}")
@@ -438,7 +441,7 @@ def build_datasets(cfg: TrainConfig, verbose: bool = True) -> tuple:
     ds = _open(cfg.data, cfg)
     targets = ds.targets(cfg.split) if isinstance(ds, KittiRaw) and cfg.split != "all" else None
     train_ds = SnippetDataset(ds, n_frames=cfg.n_frames, size=cfg.size, targets=targets, augment=cfg.augment,
-                              color_prob=cfg.color_aug)
+                              color_prob=cfg.color_aug, flow_mask=cfg.variant_spec().loss.flow_mask)
     line = _left_out_line(train_ds)
     if verbose and line: print(line)
     if len(train_ds) < cfg.batch_size:
@@ -452,6 +455,22 @@ def build_datasets(cfg: TrainConfig, verbose: bool = True) -> tuple:
                              augment=False)
     return train_ds, (None if val is None or len(val) == 0 else _evenly(val, cfg.val_max))
 
+
+def footage_config(cfg: TrainConfig, verbose: bool = True) -> TrainConfig:
+    """`cfg` with the loss switches that the footage of `cfg.data` calls for (`moving.choose_loss` of the measurements
+    `prepare` kept, `data.dataset_footage`), where `cfg.footage` is "auto" and `cfg.loss` does not set them itself.
+    With `verbose`, one line says what was measured and what is switched on."""
+    if cfg.footage != "auto" or not cfg.data: return cfg
+    try: seqs = _open(cfg.data, cfg).sequences
+    except (OSError, ValueError): return cfg                 # build_datasets names the problem
+    stats = dataset_footage(seqs)
+    over, why = choose_loss(stats)
+    over = {k: v for k, v in over.items() if k not in cfg.loss}
+    if verbose and stats is not None:
+        print(f"footage: followers {100 * stats['followers']:.1f}%, moving {100 * stats['moving']:.1f}% of the textured "
+              f"pixels ({stats['pairs']} pairs measured by prepare): {why}"
+              + (f"; loss {' '.join(f'{k}={v}' for k, v in over.items())} (--footage off: the loss as given)" if over else ""))
+    return cfg if not over else TrainConfig.from_dict({**cfg.to_dict(), "loss": {**cfg.loss, **over}})
 
 # %% ../nbs/07_train.ipynb #e1700007
 def make_loader(train_ds, cfg: TrainConfig, rank: int = 0, world: int = 1, pin_memory: bool = False) -> tuple:
@@ -510,7 +529,7 @@ def train_step(model, batch: dict, opt, loss_cfg: LossConfig, lr: float, precisi
     with _autocast(batch["tgt"].device, precision):
         disps, poses = model(batch.get("tgt_in", batch["tgt"]), batch.get("srcs_in", batch["srcs"]))   # colour-augmented inputs, if any
     loss, terms = total_loss(batch["tgt"], batch["srcs"], disps, poses.float(), batch["K"], batch["E"], batch["E_ok"], loss_cfg,
-                             prior_T=batch.get("prior_T"))
+                             prior_T=batch.get("prior_T"), keep=batch.get("keep"))
     if poison: loss = loss * float("nan")
     opt.zero_grad(set_to_none=True)
     (scaler.scale(loss) if scaler is not None else loss).backward()
@@ -788,6 +807,7 @@ def train(cfg: TrainConfig, return_nets: bool = False):
 
 def _train(cfg: TrainConfig, rank: int, world: int, device) -> tuple:
     distributed, is0 = world > 1, rank == 0
+    cfg = footage_config(cfg, verbose=is0)                                 # 0. the loss this footage needs
     run = Path(cfg.out)
     resume = find_resume(cfg, rank)                                         # 1. resume
     if is0:
@@ -1081,16 +1101,22 @@ def cli_train(argv: list[str] | None = None) -> int:
 
 
 # %% ../nbs/07_train.ipynb #cafec61c
+from . import metric
+from .data import intrinsics_matrix, read_K_file
+from .kitti import read_odometry_calib
+from .outputs import DepthVideo, colorize, depth_points, write_ply
+
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 
 def read_inputs(inputs, every: int = 1, max_frames: int | None = None) -> list:
-    "`[(name, RGB uint8 image)]` from image files, one folder of frames (sorted by name), or one video file (OpenCV)."
+    """`[(name, RGB uint8 image)]` from image files, one folder of frames (sorted by name), or one video file (OpenCV).
+    A frame that does not read, or has another size than the first, is left out with a warning."""
     inputs = [Path(x) for x in inputs]
     for x in inputs:
         if not x.exists(): raise FileNotFoundError(f"{x}: no such file or folder")
     if len(inputs) == 1 and inputs[0].is_dir():
-        files = sorted(p for p in inputs[0].iterdir() if p.suffix.lower() in IMAGE_EXTS)
+        files = sorted(p for p in inputs[0].iterdir() if p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
         if not files: raise ValueError(f"{inputs[0]}: no image files ({', '.join(IMAGE_EXTS)}) in this folder")
     elif len(inputs) == 1 and inputs[0].suffix.lower() in VIDEO_EXTS:
         cap = cv2.VideoCapture(str(inputs[0]))
@@ -1109,52 +1135,170 @@ def read_inputs(inputs, every: int = 1, max_frames: int | None = None) -> list:
             if x.is_dir(): raise ValueError(f"{x}: give one folder of frames, or image files, not both")
         files = inputs
     files = files[::every][:max_frames]
-    out = [(p.stem, read_image(p)) for p in files]
-    hw = out[0][1].shape[:2]
-    for (name, img), p in zip(out, files):
-        if img.shape[:2] != hw:
-            raise ValueError(f"{p}: frame of size {img.shape[1]}x{img.shape[0]}, expected {hw[1]}x{hw[0]} like {files[0].name}")
+    out, hw, first = [], None, None
+    for p in files:
+        try: img = read_image(p)
+        except (OSError, ValueError) as e:
+            warnings.warn(f"{p}: left out, it does not read as an image ({e})"); continue
+        if hw is None: hw, first = img.shape[:2], p
+        elif img.shape[:2] != hw:
+            warnings.warn(f"{p}: left out, a frame of size {img.shape[1]}x{img.shape[0]}, expected {hw[1]}x{hw[0]} like {first.name}")
+            continue
+        out.append((p.stem, img))
+    if not out: raise ValueError(f"{inputs[0] if len(inputs) == 1 else 'inputs'}: none of the {len(files)} frames reads as an image")
     return out
 
-def colorize(inv_depth: np.ndarray, cmap: str = "magma") -> np.ndarray:
-    "uint8 RGB of an inverse-depth map, normalised between its 1st and 99th percentiles (near is bright)."
-    import matplotlib
-    lo, hi = np.percentile(inv_depth, [1, 99])
-    x = np.clip((inv_depth - lo) / max(hi - lo, 1e-12), 0, 1)
-    return (matplotlib.colormaps[cmap](x)[..., :3] * 255).round().astype(np.uint8)
+def input_fps(inputs) -> float | None:
+    "The frame rate of one video file (OpenCV), else None (a folder of frames or image files has none)."
+    inputs = [Path(x) for x in inputs]
+    if len(inputs) != 1 or inputs[0].suffix.lower() not in VIDEO_EXTS or not inputs[0].is_file(): return None
+    cap = cv2.VideoCapture(str(inputs[0]))
+    fps = cap.get(cv2.CAP_PROP_FPS) if cap.isOpened() else 0.0
+    cap.release()
+    return float(fps) if fps and math.isfinite(fps) and fps > 0 else None
 
-def predict_sequence(model_or_ckpt, frames: list, out, cmap: str = "magma", progress: bool = True) -> dict:
+def _calib_K(calib: Path, folder_name: str) -> np.ndarray:
+    Ps = read_odometry_calib(calib)
+    own = {"image_0": "P0", "image_1": "P1", "image_2": "P2", "image_3": "P3"}.get(folder_name)
+    key = next((k for k in (own, "P2", "P0") if k in Ps), None)
+    if key is None: raise ValueError(f"{calib}: expected a P2 or P0 line (3x4), found {sorted(Ps)}")
+    return np.ascontiguousarray(Ps[key][:, :3])
+
+def inputs_K(inputs) -> tuple:
+    """`(K (3, 3), the file it came from)` of the frames `inputs` (as `read_inputs` takes them): `K.txt` ('fx fy cx cy'
+    or a 3x3 matrix), else a KITTI `calib.txt` (P2, or the P of an image_N folder), in the frames' folder (the folder
+    itself, or the folder of the image files or of the video), then in the folder above it; `(None, None)` if none."""
+    first = Path(list(inputs)[0])
+    d = first if first.is_dir() else first.parent
+    for folder in dict.fromkeys([d, d.parent]):
+        if (folder / "K.txt").is_file(): return read_K_file(folder / "K.txt"), folder / "K.txt"
+        if (folder / "calib.txt").is_file(): return _calib_K(folder / "calib.txt", d.name), folder / "calib.txt"
+    return None, None
+
+def _check_K(K, hw, source: str) -> np.ndarray:
+    K = intrinsics_matrix(K, source)
+    H, W = hw
+    if not (0 <= K[0, 2] <= W and 0 <= K[1, 2] <= H):
+        raise ValueError(f"{source}: the principal point (cx, cy) = ({K[0, 2]:g}, {K[1, 2]:g}) lies outside the {W}x{H} "
+                         "frames: give K in pixels at the input frames' resolution")
+    return K
+
+def _relative_poses(m: TrainedModel, frames: list) -> list:
+    "T_{i->i+1} (4x4) of consecutive frames, each from the snippet that holds both (its target i+1 where possible)."
+    n, k = len(frames), m.n_frames
+    c, rel = k // 2, []
+    for i in range(n - 1):
+        s = min(max(i - c + 1, 0), n - k)
+        T = predict_pose(m, [f[1] for f in frames[s:s + k]])   # T_{target->j}, target = s + c
+        a, b = i - s, i + 1 - s
+        rel.append(T[b] @ np.linalg.inv(T[a]))                 # X_{i+1} = T_{t->i+1} T_{t->i}^-1 X_i
+    return rel
+
+def _frame_height_scale(D, K, h, name, **fit_kw):
+    try: return metric.camera_height_scale(D, K, h, **fit_kw)["scale"]
+    except ValueError as e:
+        warnings.warn(f"{name}: no road plane found for the camera height, frame left out of the scale ({e})")
+        return None
+
+def predict_sequence(model_or_ckpt, frames: list, out, cmap: str = "magma", progress: bool = True, K=None,
+                     ply: bool = False, ply_stride: int = 1, ply_max_depth: float | None = None,
+                     ply_max_jump: float | None = 0.5, video=None, fps: float | None = None, every: int = 1,
+                     camera_height: float | None = None, speed: float | None = None, per_frame_scale: bool = False,
+                     scale_note: str = "", ground_normal="travel", ground_max_tilt: float | None = None) -> dict:
     """Depth of every frame `[(name, image)]` (its previous frame as the second view, the next for the first), written
-    as `<name>_depth.npy` (float32, arbitrary scale) and `<name>_disp.png` (colourised inverse depth) under `out`; for a
-    sequence of at least the pose net's frames, the chained camera trajectory `trajectory.txt` (KITTI format)."""
+    as `<name>_depth.npy` (float32) and `<name>_disp.png` (colourised inverse depth) under `out`; for a sequence of at
+    least the pose net's frames, the chained camera trajectory `trajectory.txt` (KITTI format); `scale.json` says in
+    what units.
+
+    Metres where a scale is known: `camera_height` (metres above the road: each frame's scale from a road plane fitted
+    to its depth, `metric.camera_height_scale`, needs `K`; its normal kept within `ground_max_tilt` degrees of
+    `ground_normal`: "travel" (default), the direction of travel of the pose net's chained trajectory, within
+    `metric.TRAVEL_MAX_TILT_DEG`, else the down axis within 20 degrees with a warning; "down"; or a direction (3,),
+    see `metric.ground_axis`), or `speed` (m/s, with `fps` the footage's frame rate and
+    `every` the frames between inputs: from the pose net's translations, `metric.speed_scale`). One scale for the
+    sequence (the median of the frames'), each frame its own with `per_frame_scale`; the trajectory takes the
+    sequence's. Else the network's units (unit-mean inverse depth). With `ply`, `<name>.ply` per frame (`K` (3x3, at the
+    frames' resolution) needed; every `ply_stride`-th pixel; points beyond `ply_max_depth` and at depth edges left out:
+    where the depths one network pixel apart differ by more than the factor 1 + `ply_max_jump`, None keeps them,
+    `outputs.depth_points`); with `video` (a path), the frames beside their depth as a video."""
     m = _as_model(model_or_ckpt)
     out = Path(out); out.mkdir(parents=True, exist_ok=True)
     n = len(frames)
     if m.n_views > 1 and n < 2:
         raise ValueError(f"inputs: a {m.n_views}-view depth net needs at least 2 frames (the target and its neighbour), got {n}")
-    written = []
+    if camera_height is not None and speed is not None: raise ValueError("camera_height, speed: give one of the two scales, not both")
+    if camera_height is None and (not (isinstance(ground_normal, str) and ground_normal == "travel") or ground_max_tilt is not None):
+        raise ValueError("ground_normal, ground_max_tilt: the road plane of camera_height only; no camera_height given")
+    if K is None and (ply or camera_height is not None):
+        raise ValueError(f"K: {'the point clouds' if ply else 'the camera height'} need the frames' intrinsics K "
+                         "(fx fy cx cy in pixels at the frames' resolution)")
+    if K is not None: K = _check_K(K, frames[0][1].shape[:2], "K")
+    if speed is not None:
+        if fps is None: raise ValueError("fps: a scale from the speed needs the footage's frame rate (frames per second)")
+        if n < m.n_frames: raise ValueError(f"speed: a scale from the speed needs the pose net's {m.n_frames} frames at least, got {n}")
+    depths = []
     for i, (name, img) in enumerate(tqdm(frames, desc="depth", disable=not progress)):
         partner = None
         if m.n_views == 2: partner = frames[depth_partner(i, n)][1]
         elif m.n_views == 3:
             partner = [frames[i - 1 if i > 0 else i + 1][1], frames[i + 1 if i < n - 1 else i - 1][1]]
         D = predict_depth(m, img, partner)
-        with atomic_path(out / f"{name}_depth.npy", suffix=".npy") as tmp: np.save(tmp, D)
-        with atomic_path(out / f"{name}_disp.png", suffix=".png") as tmp:
-            cv2.imwrite(str(tmp), colorize(1.0 / D, cmap)[..., ::-1])
-        written.append(name)
-    res = dict(frames=written, out=str(out))
-    k = m.n_frames
-    if n >= k:
-        c, rel = k // 2, []
-        for i in range(n - 1):                       # T_{i->i+1} from the snippet that holds both frames
-            s = min(max(i - c + 1, 0), n - k)         # the snippet whose target is i+1 where possible
-            T = predict_pose(m, [f[1] for f in frames[s:s + k]])   # T_{target->j}, target = s + c
-            a, b = i - s, i + 1 - s
-            rel.append(T[b] @ np.linalg.inv(T[a]))   # X_{i+1} = T_{t->i+1} T_{t->i}^-1 X_i
-        P = chain_poses(rel)
-        write_poses(out / "trajectory.txt", P)
+        depths.append(D)
+    rel = _relative_poses(m, frames) if n >= m.n_frames else None
+    scale, source, ground, scales = None, None, None, [None] * n
+    if camera_height is not None:
+        # the road's normal from the direction of travel of the chained trajectory (metric.travel_axis)
+        ground = metric.ground_axis(ground_normal, None if rel is None else np.array([T[:3, 3] for T in rel]),
+                                    ground_max_tilt, what=f"the {n} frames")
+        scales = [_frame_height_scale(D, K, camera_height, name, axis=ground["axis"], max_tilt_deg=ground["max_tilt_deg"])
+                  for (name, _), D in zip(frames, depths)]
+        ok = [s for s in scales if s is not None]
+        if ok:
+            scale = metric.sequence_scale(ok)
+            source = (f"a camera height of {camera_height:g} m{scale_note}, the road's normal within "
+                      f"{ground['max_tilt_deg']:g} deg of {ground['source']}: " +
+                      (f"each frame's road plane ({len(ok)} of {n} frames; the others and the trajectory take the median)"
+                       if per_frame_scale else f"the median of {len(ok)} of {n} frames' road planes"))
+        else: warnings.warn(f"camera_height: none of the {n} frames gave a road plane: depth left in the network's units")
+    elif speed is not None:
+        scale = metric.speed_scale(np.array([T[:3, 3] for T in rel]), speed, fps, every)
+        source = f"a speed of {speed:g} m/s at {fps:g} frames/s (every {every}): the median step of the pose net"
+    units = "metres" if scale is not None else "network"
+    frame_scale = [(s if (per_frame_scale and s is not None) else scale) or 1.0 for s in scales]
+    comments = [f"units: {'metres' if units == 'metres' else 'the network (unit-mean inverse depth), no metric scale'}",
+                "frame: the camera's (x right, y down, z forward)"]
+    res = dict(frames=[], out=str(out), units=units, scale=scale)
+    spacing = max(1, round(frames[0][1].shape[0] / m.size[0]))     # the network's pixel, in input pixels
+    vid = DepthVideo(video, fps=(fps / every if fps else 10.0), cmap=cmap) if video is not None else None
+    try:
+        for (name, img), D, s in zip(tqdm(frames, desc="write", disable=not progress or not (ply or vid)), depths, frame_scale):
+            D = (D * s).astype(np.float32) if s != 1.0 else D
+            with atomic_path(out / f"{name}_depth.npy", suffix=".npy") as tmp: np.save(tmp, D)
+            with atomic_path(out / f"{name}_disp.png", suffix=".png") as tmp:
+                cv2.imwrite(str(tmp), colorize(1.0 / D, cmap)[..., ::-1])
+            if ply:
+                pts, cols = depth_points(D, K, img, stride=ply_stride, max_depth=ply_max_depth, max_jump=ply_max_jump,
+                                         jump_spacing=spacing)
+                write_ply(out / f"{name}.ply", pts, cols, comments=comments + [f"image: {name}"])
+            if vid is not None: vid.add(img, D)
+            res["frames"].append(name)
+    except BaseException:
+        if vid is not None: vid.abandon()
+        raise
+    if vid is not None: res["video"] = str(vid.close())
+    if ply: res["ply"] = [str(out / f"{name}.ply") for name in res["frames"]]
+    if rel is not None:
+        if scale is not None:
+            rel = [T.copy() for T in rel]
+            for T in rel: T[:3, 3] *= scale
+        write_poses(out / "trajectory.txt", chain_poses(rel))
         res["trajectory"] = str(out / "trajectory.txt")
+    info = dict(units=units, scale=scale, source=source, camera_height=camera_height, speed=speed, fps=fps, every=every,
+                per_frame_scale=bool(per_frame_scale), K=None if K is None else K.tolist(), ground=ground,
+                frames={name: s for (name, _), s in zip(frames, scales)} if camera_height is not None else None,
+                checkpoint=str(m.path) if m.path else None)
+    atomic_write_text(out / "scale.json", json.dumps(info, indent=1) + "\n")
+    res.update(scale_json=str(out / "scale.json"), source=source)
     return res
 
 def cli_predict(argv: list[str] | None = None) -> int:
@@ -1162,20 +1306,79 @@ def cli_predict(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="epipolar-sfm predict", description=cli_predict.__doc__)
     p.add_argument("ckpt", help="a checkpoint file or a run folder (its best.pt, else last.pt)")
     p.add_argument("inputs", nargs="+", help="two or more image files, one folder of frames, or one video file")
-    p.add_argument("--out", required=True, help="folder for <frame>_depth.npy, <frame>_disp.png and trajectory.txt")
+    p.add_argument("--out", required=True, help="folder for <frame>_depth.npy, <frame>_disp.png, trajectory.txt and scale.json")
     p.add_argument("--device", default="auto", help="auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps")
-    p.add_argument("--cmap", default="magma", help="matplotlib colormap of the inverse-depth PNGs")
+    p.add_argument("--cmap", default="magma", help="matplotlib colormap of the inverse-depth PNGs and the video")
     p.add_argument("--every", type=int, default=1, help="use every N-th frame (of a folder or a video)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (default: all)")
+    p.add_argument("--K", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"), default=None,
+                   help="intrinsics of the frames, pixels at their resolution (default: K.txt or calib.txt in the frames' "
+                        "folder or the one above it); needed by --ply and --camera-height")
+    p.add_argument("--ply", action="store_true", help="also write <frame>.ply, each frame's coloured point cloud (camera frame)")
+    p.add_argument("--ply-stride", type=int, default=1, help="every N-th pixel of each row and column into the point cloud")
+    p.add_argument("--ply-max-depth", type=float, default=None, help="leave out points farther than this (in the output's units)")
+    p.add_argument("--ply-max-jump", type=float, default=0.5,
+                   help="leave out pixels at depth edges: where the depths one network pixel apart differ by more than "
+                        "this fraction (0: keep all)")
+    p.add_argument("--video", metavar="OUT.mp4", default=None, help="also write the frames beside their depth as a video")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate of the input footage (default: a video's own); the video plays at FPS / EVERY (10 without)")
+    p.add_argument("--camera-height", type=float, default=None, metavar="METRES",
+                   help="metric depth from the camera's height above the road (default: the run's metric.json, if any)")
+    p.add_argument("--speed", type=float, default=None, metavar="M/S",
+                   help="metric depth and trajectory from the vehicle's mean speed (with --fps for a folder of frames)")
+    p.add_argument("--per-frame-scale", action="store_true", help="with --camera-height, scale each frame by its own road plane "
+                   "(default: the median of the sequence's)")
+    p.add_argument("--ground-normal", nargs="+", default=None, metavar="travel | down | X Y Z",
+                   help="with --camera-height, keep the road plane's normal near: travel (default: the direction of "
+                        "travel of the pose net's trajectory, within 1 degree), down (the camera's down axis, within 20), "
+                        "or a normal X Y Z measured for the mount (within 20)")
+    p.add_argument("--ground-max-tilt", type=float, default=None, metavar="DEG",
+                   help="with --camera-height, the largest angle between the road plane's normal and --ground-normal")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     if a.every < 1: p.error("--every: expected >= 1")
+    if a.ply_stride < 1: p.error(f"--ply-stride: expected >= 1, got {a.ply_stride}")
+    for flag, v in (("--ply-max-depth", a.ply_max_depth), ("--fps", a.fps), ("--camera-height", a.camera_height), ("--speed", a.speed)):
+        if v is not None and not (math.isfinite(v) and v > 0): p.error(f"{flag}: expected a number > 0, got {v:g}")
+    if a.ply_max_jump < 0: p.error(f"--ply-max-jump: expected >= 0, got {a.ply_max_jump:g}")
+    if a.camera_height is not None and a.speed is not None: p.error("--camera-height, --speed: give one of the two, not both")
+    if a.video is not None and Path(a.video).suffix.lower() not in (".mp4", ".avi"):
+        p.error(f"--video: expected a file name ending in .mp4 (or .avi), got {a.video}")
+    fps = a.fps if a.fps is not None else input_fps(a.inputs)
+    if a.speed is not None and fps is None:
+        p.error("--speed: needs the footage's frame rate: give --fps (a folder of frames has none of its own)")
+    try: ground_normal = "travel" if a.ground_normal is None else metric.parse_ground_normal(a.ground_normal)
+    except ValueError as e: p.error(str(e))
+    if a.ground_max_tilt is not None and not (math.isfinite(a.ground_max_tilt) and 0 < a.ground_max_tilt < 90):
+        p.error(f"--ground-max-tilt: expected an angle in (0, 90) degrees, got {a.ground_max_tilt:g}")
     m = load_checkpoint(a.ckpt, a.device)
+    h, note = a.camera_height, ""
+    if h is None and a.speed is None and m.run_dir is not None:
+        h = metric.run_camera_height(m.run_dir)
+        if h is not None: note = f" (from {m.run_dir / metric.METRIC_FILE})"
+    if h is None and (a.ground_normal is not None or a.ground_max_tilt is not None):
+        p.error("--ground-normal, --ground-max-tilt: the road plane of --camera-height (or the run's metric.json); neither is given")
     frames = read_inputs(a.inputs, a.every, a.max_frames)
-    res = predict_sequence(m, frames, a.out, a.cmap, progress=not a.no_progress)
-    print(f"depth of {len(res['frames'])} frames in {a.out}" + (f"; trajectory {res['trajectory']}" if "trajectory" in res else ""))
+    if a.K is not None: K, K_from = _check_K(a.K, frames[0][1].shape[:2], "--K"), "--K"
+    else:
+        K, K_from = inputs_K(a.inputs)
+        if K is not None: K = _check_K(K, frames[0][1].shape[:2], str(K_from))
+    if K is None and (a.ply or h is not None):
+        need = [x for x, on in (("--ply", a.ply), (f"--camera-height{note}", h is not None)) if on]
+        raise ValueError(f"--K: {' and '.join(need)} need{'s' if len(need) == 1 else ''} the frames' intrinsics: pass --K FX FY CX CY (pixels at the frames' "
+                         f"resolution), or put K.txt ('fx fy cx cy') in {Path(a.inputs[0]) if Path(a.inputs[0]).is_dir() else Path(a.inputs[0]).parent}")
+    res = predict_sequence(m, frames, a.out, a.cmap, progress=not a.no_progress, K=K, ply=a.ply, ply_stride=a.ply_stride,
+                           ply_max_depth=a.ply_max_depth, ply_max_jump=a.ply_max_jump or None, video=a.video, fps=fps,
+                           every=a.every, camera_height=h, speed=a.speed, per_frame_scale=a.per_frame_scale, scale_note=note,
+                           ground_normal=ground_normal, ground_max_tilt=a.ground_max_tilt)
+    units = (f"metres: scale {res['scale']:.4g} from {res['source']}" if res["units"] == "metres" else
+             "the network's units, no metric scale (--camera-height or --speed give one)")
+    print(f"depth of {len(res['frames'])} frames in {a.out} ({units}; {res['scale_json']})"
+          + (f"; point clouds {a.out}/<frame>.ply (K from {K_from})" if a.ply else "")
+          + (f"; video {res['video']}" if res.get("video") else "")
+          + (f"; trajectory {res['trajectory']}" if "trajectory" in res else ""))
     return 0
-
 
 # %% ../nbs/07_train.ipynb #49e933ce
 def refine_config(run, data, steps: int = 200, out=None, **overrides) -> TrainConfig:
@@ -1210,11 +1413,19 @@ def cli_refine(argv: list[str] | None = None) -> int:
     p.add_argument("--lr", type=float, default=None, help="learning rate (default: the run's)")
     p.add_argument("--out", default=None, help="the refined run's folder (default: RUN/refined/<name of DATA>); rerun to resume")
     p.add_argument("--workers", type=int, default=None, help="DataLoader processes (default: the run's)")
+    p.add_argument("--camera-height", type=float, default=None, metavar="METRES",
+                   help="the camera's height above the road, stored in the refined run's metric.json: predict and "
+                        "eval-depth of the refined run are then in metres")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     if a.steps < 1: p.error(f"--steps: expected 1 or more, got {a.steps}")
+    if a.camera_height is not None and not (math.isfinite(a.camera_height) and a.camera_height > 0):
+        p.error(f"--camera-height: expected metres > 0, got {a.camera_height:g}")
     over = {k: v for k, v in dict(lr=a.lr, workers=a.workers).items() if v is not None}
     if a.no_progress: over["progress"] = False
     out = refine(a.run, a.data, a.steps, a.out, **over)
+    if a.camera_height is not None:
+        mj = metric.write_run_camera_height(out, a.camera_height)
+        print(f"camera height {a.camera_height:g} m stored in {mj}: predict and eval-depth of {out} give metres")
     print(f"refined run: {out} (depth: epipolar-sfm predict {out} {a.data} --out DIR)")
     return 0

@@ -1,5 +1,6 @@
 """Cross-cutting tests of the five-point cache: kill a build halfway and resume, the CLI, bad input."""
 import os
+import platform
 import shutil
 import signal
 import subprocess
@@ -205,3 +206,34 @@ def test_a_pair_that_kills_its_worker_is_recorded(tmp_path):
         assert ok == ("3" not in key.split(",")), (key, ok, res["reason"])
     assert all(v.startswith("worker crashed") for k, v in res["reason"].items() if "3" in k.strip("[]").split(", "))
     assert res["n_crashed"] == 2                                # the unordered pairs {2, 3} and {3, 4}
+
+
+FAULTS = textwrap.dedent("""
+    import resource, sys
+    from epipolar_sfm import fivepoint as fp
+    if __name__ == "__main__":
+        keep, frames = sys.argv[1] == "1", sys.argv[2:]
+        if keep: fp._keep_freed_memory()
+        job = dict(image_size=None, size=(251, 832), est=dict(max_features=8000))
+        fp._detect_frames(dict(job, frames={0: frames[0]}))             # first frame: the buffers are new anyway
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for i in range(1, len(frames)): fp._detect_frames(dict(job, frames={i: frames[i]}))
+        print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / (len(frames) - 1))
+""")
+
+
+@needs_fixture
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_workers_keep_freed_memory(tmp_path):
+    """A worker's detection tasks, one frame each as the cache sends them: with `_keep_freed_memory` (what every
+    worker runs first) the next frame reuses the last one's memory, a few page faults per frame; with glibc's
+    default the freed buffers go back to the system and every frame faults them in again."""
+    frames = [str(f) for f in sorted((SEQ / "image_0").glob("*.png"))[:7]]
+    (tmp_path / "faults.py").write_text(FAULTS)
+    per_frame = {}
+    for keep in ("0", "1"):
+        r = subprocess.run([sys.executable, str(tmp_path / "faults.py"), keep, *frames], capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        per_frame[keep] = float(r.stdout.split()[-1])
+    assert per_frame["1"] < 1000 and per_frame["0"] > 10 * max(per_frame["1"], 1), per_frame
