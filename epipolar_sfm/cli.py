@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import time
 
@@ -16,7 +17,7 @@ import torch
 
 # %% auto #0
 __all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'error_line', 'main', 'geometry_selfcheck',
-           'demo_table_markdown', 'run_demo', 'cli_demo']
+           'demo_steps_store', 'demo_steps', 'demo_table_markdown', 'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -245,9 +246,52 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
     finally:
         torch.set_num_threads(threads)
 
+# width 0.5, lr 1e-3, the regularisers warmed up: the best of `bench/time_to_accuracy.py`'s rows at 10 minutes on one
+# thread of a 2-core machine (results/time-to-accuracy; the report's *Learning per minute*)
 DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequences=1, test_frames=30,
-                   width=0.25, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
+                   width=0.5, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
 DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of both methods (see `losses`)
+
+def demo_steps_store() -> Path:
+    "Where the demo keeps the step counts it timed: `$EPIPOLAR_SFM_CACHE/demo_steps.json`, else `~/.cache/epipolar_sfm/`."
+    from pathlib import Path
+    return Path(os.environ.get("EPIPOLAR_SFM_CACHE") or Path.home() / ".cache" / "epipolar_sfm") / "demo_steps.json"
+
+def demo_steps(preset, minutes: float, spent: float, store=None, retime: bool = False) -> tuple:
+    """`(steps, how)`: the training steps of each method that fit the demo's `minutes` on this machine, after the
+    `spent` seconds of rendering and the five-point cache, and a line that says where the number came from.
+
+    The first demo on a machine times a step (`_time_steps`) and keeps the count in `store` (`demo_steps_store()`),
+    keyed by the CPU, its cores, torch's version, the preset's size, width, batch, threads and runs at a time, and the
+    minutes; every later demo there reads it back (`retime`: time again). The same seed then trains the same steps
+    and prints the same table: a step count read off a clock under varying load would not."""
+    from pathlib import Path
+    from epipolar_sfm.ablation import machine_info
+    from epipolar_sfm.core import atomic_write_text
+    store = Path(store) if store is not None else demo_steps_store()
+    key = json.dumps(dict(cpu=machine_info()["cpu"], cores=os.cpu_count(), torch=torch.__version__, size=list(preset.size),
+                          width=preset.width, batch=preset.batch_size, threads=preset.threads, parallel=preset.parallel,
+                          minutes=float(minutes)), sort_keys=True)
+    kept = {}
+    if store.is_file():
+        try: kept = json.loads(store.read_text())
+        except (OSError, ValueError): kept = {}            # an unreadable store is timed again and rewritten
+    if not retime and isinstance(kept.get(key), dict) and int(kept[key].get("steps", 0)) >= 50:
+        k = kept[key]
+        return int(k["steps"]), (f"{k['steps']} steps, timed on this machine on {k.get('date', '?')} and kept in {store} "
+                                 f"(--retime to time again, --steps to choose)")
+    per_step = _time_steps("final", preset)
+    budget = max(60.0, minutes * 60 - spent - 60)              # leave a minute for the evaluation and the figure
+    steps = max(50, int(budget / per_step / 1.15) // 25 * 25)
+    from datetime import datetime, timezone
+    kept[key] = dict(steps=steps, seconds_per_step=round(per_step, 4), date=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    try:
+        store.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(store, json.dumps(kept, indent=1, sort_keys=True) + "\n")
+        where = f"kept in {store} for the next demo"
+    except OSError as e:
+        where = f"not kept ({store}: {e.strerror})"
+    return steps, f"one 'final' step takes {per_step:.2f} s on one core: {steps} steps fit the {minutes:g}-minute budget; {where}"
 
 def demo_table_markdown(rows: list, size, steps: int, batch_size: int, width: float) -> str:
     "The demo's table (`depth_table.md`): its rows (method, the depth metrics, abs_rel_moving) under a caption that says the budget."
@@ -257,7 +301,8 @@ def demo_table_markdown(rows: list, size, steps: int, batch_size: int, width: fl
             + markdown_table(rows) + "\n")
 
 def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: int = 0, workers=1,
-             verbose: bool = True, results=None, argv: str | None = None) -> dict:
+             verbose: bool = True, results=None, argv: str | None = None, steps: int | None = None,
+             retime: bool = False, store=None) -> dict:
     """The method end to end on built-in data: a synthetic training world and a held-out one, their five-point caches,
     `final` and `sfmlearner` trained for the same budget, both evaluated on the held-out world beside a constant-depth
     prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`, and with `results` copies them and
@@ -274,6 +319,7 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     from epipolar_sfm.geometry import rotation_error, translation_direction_error
     say = print if verbose else (lambda *a, **k: None)
     out = Path(out)
+    steps_asked = steps
     t0 = time.time()
     p = Preset(**DEMO_PRESET, steps=1)
     if quick: p = dc.replace(p, train_sequences=1, train_frames=10, test_frames=8, width=0.125, batch_size=2, val_max=2)
@@ -293,12 +339,10 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     say(f"   {n_ok}/{n_all} pairs estimated; against the true poses: median rotation error {res['rot_err_deg']:.3f} deg, "
         f"translation direction {res['tdir_err_deg']:.2f} deg")
     if quick: steps = 3
+    elif steps is not None: say(f"   ({steps} steps, as asked)")
     else:
-        spent = time.time() - t0
-        per_step = _time_steps("final", p)
-        budget = max(60.0, minutes * 60 - spent - 60)          # leave a minute for the evaluation and the figure
-        steps = max(50, int(budget / per_step / 1.15) // 25 * 25)
-        say(f"   (one 'final' step takes {per_step:.2f} s on one core: {steps} steps fit the {minutes:g}-minute budget)")
+        steps, how = demo_steps(p, minutes, time.time() - t0, store=store, retime=retime)
+        say(f"   ({how})")
     p = dc.replace(p, steps=steps)
     # the baseline with the smoothness weight that lets SfMLearner learn at this size (see `ablation`)
     # validation (log.csv, best.pt) on a world of its own, never the held-out world the table reports
@@ -343,7 +387,8 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
         results = Path(results); results.mkdir(parents=True, exist_ok=True)
         for f in ("depth_table.csv", "depth_table.md", "depth_maps.png", "demo.json"): shutil.copyfile(out / f, results / f)
         (results / "meta.json").unlink(missing_ok=True)
-        cmd = "epipolar-sfm demo" + (f" --seed {seed}" if seed else "") + (" --quick" if quick else "") + f" --results {results.as_posix()}"
+        cmd = ("epipolar-sfm demo" + (f" --seed {seed}" if seed else "") + (" --quick" if quick else "")
+               + (f" --steps {steps_asked}" if steps_asked is not None and not quick else "") + f" --results {results.as_posix()}")
         write_meta([results], dict(preset=dc.asdict(p), seed=seed, minutes_asked=minutes), cmd, res["seconds"], argv, p)
     return res
 
@@ -355,13 +400,18 @@ def cli_demo(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the worlds and of training")
     p.add_argument("--workers", type=int, default=1, help="processes for rendering and the five-point cache")
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute) to check the install")
+    p.add_argument("--steps", type=int, default=None, help="training steps of each method (default: the steps that fit "
+                                                           "--minutes, timed once on this machine and kept)")
+    p.add_argument("--retime", action="store_true", help="time a step again instead of the count kept for this machine")
     p.add_argument("--results", default=None, help="also copy the table, figure and demo.json here with a meta.json "
                                                    "(provenance), e.g. results/demo")
     a = p.parse_args(argv)
     if a.minutes <= 0: p.error("--minutes: expected a positive number")
+    if a.steps is not None and a.steps < 1: p.error("--steps: expected a positive number of steps")
     res = geometry_selfcheck(verbose=True)
     print()
     run_demo(a.out, a.minutes, a.quick, a.seed, a.workers, results=a.results,
-             argv=" ".join(["epipolar-sfm", "demo", *(argv if argv is not None else sys.argv[1:])]))
+             argv=" ".join(["epipolar-sfm", "demo", *(argv if argv is not None else sys.argv[1:])]), steps=a.steps,
+             retime=a.retime)
     return 0 if res["ok"] else 1
 

@@ -4,8 +4,9 @@
 
 # %% auto #0
 __all__ = ['P3', 'T2', 'PAPER_CLAIMS', 'results_root', 'read_study', 'study_minutes', 'study_setting', 'study_markdown',
-           'curves_markdown', 'demo_markdown', 'own_footage_markdown', 'claim_table', 'verdict_summary',
-           'claim_markdown', 'status_markdown', 'studies', 'provenance_table', 'provenance_markdown', 'figure']
+           'curves_markdown', 'demo_markdown', 'own_footage_markdown', 'time_to_accuracy_markdown',
+           'diagnosis_markdown', 'claim_table', 'verdict_summary', 'claim_markdown', 'status_markdown', 'studies',
+           'provenance_table', 'provenance_markdown', 'figure']
 
 # %% ../nbs/15_report.ipynb #be63ca34
 import json
@@ -96,6 +97,35 @@ def own_footage_markdown(folder) -> str:
         lines.append(f"| {r['footage']} | {r['frames']} | {pct(r['followers'])} | {pct(r['moving'])} | {loss} | {r['steps']} | "
                      f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |")
     return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + "\n".join(lines) + "\n")
+
+# %% ../nbs/15_report.ipynb #f0cc8205
+def time_to_accuracy_markdown(folder) -> str:
+    """`bench/time_to_accuracy.py`'s table (`table.md`: held-out Abs Rel per row and budget of minutes) under a line that
+    says how it was measured (its `meta.json`: the runs, their machine and minutes)."""
+    folder = Path(folder)
+    for f in ("table.md", "curve.csv", "meta.json"):
+        if not (folder / f).is_file():
+            raise FileNotFoundError(f"{folder / f}: written by `python bench/time_to_accuracy.py --table --results {folder}`")
+    meta = json.loads((folder / "meta.json").read_text())
+    invs = meta.get("invocations", [])
+    cpus = sorted({i.get("cpu") or "?" for i in invs})
+    at = sorted({int(i.get("parallel", 1)) for i in invs})
+    line = (f"Measured by `bench/time_to_accuracy.py` ({len(invs)} runs, {study_minutes(meta):.0f} min in all, on "
+            f"{', '.join(cpus)}, one torch thread per run, {'/'.join(map(str, at))} runs at a time).")
+    return line + "\n\n" + (folder / "table.md").read_text()
+
+def diagnosis_markdown(folder) -> str:
+    """The table of `bench/time_to_accuracy.py --diagnose` (`diagnosis.json`): per kept checkpoint, the photometric
+    term with the prediction, with the truth in place of the depth or of the pose, and with both; Abs Rel on the
+    training and the held-out world; the command that measured it."""
+    d = json.loads((Path(folder) / "diagnosis.json").read_text())
+    runs = d["runs"]
+    keys = list(next(iter(runs.values())))
+    lines = ["| | " + " | ".join(runs) + " |", "|---|" + "---|" * len(runs)]
+    for k in keys:
+        lines.append(f"| {k} | " + " | ".join(f"{r[k]:.4f}" if k in r else "" for r in runs.values()) + " |")
+    return f"Measured: `{d['command']}`.\n\n" + "\n".join(lines) + "\n"
+
 
 # %% ../nbs/15_report.ipynb #e9e0a265
 P3, T2 = PAPER_TABLE3, PAPER_TABLE2
