@@ -18,7 +18,8 @@ smoothness weight; `sfmlearner` our baseline variant as the demo trains it. A fi
 again; a longer --minutes resumes the run where it stopped (our trainer resumes exactly; the peer's loop restarts from
 its last kept budget with the optimizer state and the sampler's position).
 
-Runs go to --runs/<row>-s<seed>/; `--table` reads every `scores.json` there and writes `curve.csv` (row, seed,
+Runs go to --runs/<row>-s<seed>/; `--table` reads every `scores.json` there (keeping the rows and invocations of runs
+no longer on disk from the `curve.csv` and `meta.json` already in --results) and writes `curve.csv` (row, seed,
 minutes, steps, metrics), `table.md` (mean Abs Rel per row and budget; our best row against the peer's code) and
 `time_to_accuracy.png` into --results, beside `meta.json` (kind "time-to-accuracy").
 """
@@ -58,8 +59,17 @@ ROWS = {
                            width=0.25, lr=1e-3, loss={}, frames=4),
     "final-cos10": dict(kind="ours", label="ours final, width 0.25, lr 1e-3 to 0 (cosine over 1600 steps, about 10 min)",
                         variant="final", width=0.25, lr=1e-3, loss={}, schedule="cosine", steps=1600),
+    "final-w0.5-lr2e-3": dict(kind="ours", label="ours final, width 0.5, lr 2e-3", variant="final", width=0.5, lr=2e-3, loss={}),
+    "final-w0.5-cos10": dict(kind="ours", label="ours final, width 0.5, lr 1e-3 to 0 (cosine over 1100 steps, about 10 min)",
+                             variant="final", width=0.5, lr=1e-3, loss={}, schedule="cosine", steps=1100),
+    "final-w0.5-cos10-lr2e-3": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 1100 steps)",
+                                    variant="final", width=0.5, lr=2e-3, loss={}, schedule="cosine", steps=1100),
+    "final-w0.5-cos10-lr3e-3": dict(kind="ours", label="ours final, width 0.5, lr 3e-3 to 0 (cosine over 1100 steps)",
+                                    variant="final", width=0.5, lr=3e-3, loss={}, schedule="cosine", steps=1100),
     "sfmlearner": dict(kind="ours", label="ours sfmlearner, width 0.25, lr 1e-3, smoothness 0.005", variant="sfmlearner",
                        width=0.25, lr=1e-3, loss={"lambda_smooth": 0.005}),
+    "sfmlearner-w0.5": dict(kind="ours", label="ours sfmlearner, width 0.5, lr 1e-3, smoothness 0.005 (the demo's)",
+                            variant="sfmlearner", width=0.5, lr=1e-3, loss={"lambda_smooth": 0.005}),
 }
 
 
@@ -71,7 +81,11 @@ def worlds(data: Path, seed: int, frames: int = 1) -> tuple:
     p = Preset(**DEMO_PRESET, steps=1)
     if frames != 1: p = dc.replace(p, train_frames=p.train_frames * frames)
     sub = data if frames == 1 else data / f"frames{p.train_frames}"
-    train_root, test_root = make_benchmark(sub, p, seed, workers=1, progress=False)
+    import fcntl                                           # runs started together render (and cache) a world once
+    sub.mkdir(parents=True, exist_ok=True)
+    with open(sub / ".render.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        train_root, test_root = make_benchmark(sub, p, seed, workers=1, progress=False)
     return train_root, test_root if frames == 1 else worlds(data, seed)[1], tuple(p.size)
 
 
@@ -262,9 +276,18 @@ def table(a):
         if name not in ROWS: continue
         for m, r in json.loads(p.read_text()).items():
             rows.append(dict(row=name, kind=ROWS[name]["kind"], seed=int(seed), minutes=float(m), **r))
-    if not rows: sys.exit(f"no scores.json under {a.runs}")
+    have = {(r["row"], r["seed"]) for r in rows}
+    old_csv = None if a.results is None else Path(a.results) / "curve.csv"
+    if old_csv is not None and old_csv.is_file():          # runs no longer on disk keep their committed scores
+        kept = pd.read_csv(old_csv)
+        kept = kept[[(r, int(s)) not in have and r in ROWS for r, s in zip(kept.row, kept.seed)]]
+        rows += kept.to_dict("records")
+    if not rows: sys.exit(f"no scores.json under {a.runs}" + ("" if old_csv is None else f" and no {old_csv}"))
     df = pd.DataFrame(rows).sort_values(["kind", "row", "minutes", "seed"])
-    const = json.loads((Path(a.runs) / "constant.json").read_text())["abs_rel"]
+    old_meta = json.loads((Path(a.results) / "meta.json").read_text()) if a.results and (Path(a.results) / "meta.json").is_file() else {}
+    const_json = Path(a.runs) / "constant.json"
+    const = json.loads(const_json.read_text())["abs_rel"] if const_json.is_file() else old_meta.get("constant_abs_rel")
+    if const is None: sys.exit(f"{const_json}: missing (written by any run of this bench)")
     g = df.groupby(["row", "minutes"]).agg(abs_rel=("abs_rel", "mean"), sd=("abs_rel", "std"), n=("seed", "count"),
                                            steps=("steps", "mean")).reset_index()
     mins = sorted(df.minutes.unique())
@@ -277,12 +300,13 @@ def table(a):
     best, ratio = [], []
     for m in mins:
         ours = g[(g.minutes == m) & g.row.isin([k for k in order if ROWS[k]["kind"] == "ours"])]
+        ours = ours[ours.n == ours.n.max()] if len(ours) else ours    # a mean over seeds is not beaten by one lucky seed
         peer = g[(g.minutes == m) & (g.row == "peer")]
         if len(ours) and len(peer):
             b = ours.loc[ours.abs_rel.idxmin()]
             best.append(f"{b.abs_rel:.3f} ({b.row})"); ratio.append(f"{b.abs_rel / float(peer.abs_rel.iloc[0]):.2f}x")
         else: best.append(""); ratio.append("")
-    lines.append("| **our best row** | " + " | ".join(best) + " |")
+    lines.append("| **our best row** (of those with the most seeds) | " + " | ".join(best) + " |")
     lines.append("| **our best / the peer's code** | " + " | ".join(ratio) + " |")
     md = (f"Held-out Abs Rel (mean ± sd over seeds, their number in brackets · steps trained) after each budget of training "
           f"on one thread; the demo's world (208x64, batch 4); constant depth: {const:.3f}.\n\n" + "\n".join(lines) + "\n")
@@ -293,19 +317,24 @@ def table(a):
     atomic_write_text(res / "table.md", md)
     import matplotlib; matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for k in order:
+    fig, ax = plt.subplots(figsize=(10.5, 4.4))
+    colours = plt.cm.tab20(np.linspace(0, 1, 20))          # one colour a row, for up to 20 rows
+    for i, k in enumerate(order):
         sub = g[g.row == k]
-        ax.plot(sub.minutes, sub.abs_rel, "o-" if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"])
+        ax.plot(sub.minutes, sub.abs_rel, "o-" if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"],
+                color="black" if ROWS[k]["kind"] == "peer" and k == "peer" else colours[(2 * i) % 20 + (2 * i) // 20])
         pts = df[df.row == k]
         ax.scatter(pts.minutes, pts.abs_rel, s=8, color=ax.lines[-1].get_color(), alpha=0.5)
     ax.axhline(const, color="grey", lw=1, ls=":", label="constant depth")
-    ax.set_xscale("log"); ax.set_xticks(mins); ax.set_xticklabels([f"{m:g}" for m in mins])
+    ax.set_xscale("log"); ax.minorticks_off(); ax.set_xticks(mins); ax.set_xticklabels([f"{m:g}" for m in mins])
+    ax.set_ylim(min(0.9 * df.abs_rel.min(), 0.9 * const), 1.05 * max(df.abs_rel.max(), const))
     ax.set_xlabel("minutes of training, one thread"); ax.set_ylabel("held-out Abs Rel"); ax.grid(alpha=0.3)
-    ax.legend(fontsize=7); fig.tight_layout()
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False); fig.tight_layout()
     with atomic_path(res / "time_to_accuracy.png", suffix=".png") as tmp: fig.savefig(tmp, dpi=130)
-    invs = sorted((i for p in Path(a.runs).glob("*/invocations.json") for i in json.loads(p.read_text())),
-                  key=lambda i: i["date"])
+    invs = [i for p in Path(a.runs).glob("*/invocations.json") for i in json.loads(p.read_text())]
+    seen = {(i["argv"], i["date"]) for i in invs}
+    invs = sorted(invs + [i for i in old_meta.get("invocations", []) if (i["argv"], i["date"]) not in seen
+                          and any(f"--rows {r} " in i["argv"] + " " for r in set(df.row))], key=lambda i: i["date"])
     meta = dict(kind="time-to-accuracy", rows={k: ROWS[k] for k in order}, budgets=[float(m) for m in mins],
                 world="the demo's (cli.DEMO_PRESET, world seed 0)", constant_abs_rel=const,
                 command=" && ".join(sorted({i["argv"] for i in invs})) + f" && python bench/time_to_accuracy.py --table --results {res.as_posix()}",

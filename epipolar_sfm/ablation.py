@@ -56,6 +56,7 @@ class Preset:
     batch_size: int = 4
     width: float = 0.25                # channel multiplier of both networks
     lr: float = 2e-4
+    schedule: str = "constant"        # learning-rate schedule of every run (`TrainConfig.schedule`; cosine: to 0 at `steps`)
     workers: int = 0
     threads: int = 1                   # torch threads per run
     parallel: int = 2                  # runs at once
@@ -212,7 +213,7 @@ def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> Trai
     return TrainConfig(data=str(train_root), val_data=None if val_root is None else str(val_root), val_max=preset.val_max,
                        variant=job.variant, loss=dict(job.loss), net={"width": preset.width} if preset.width != 1 else {},
                        size=tuple(preset.size), batch_size=preset.batch_size, steps=preset.steps, epochs=preset.epochs,
-                       lr=preset.lr, seed=job.seed, workers=preset.workers, precision=preset.precision,
+                       lr=preset.lr, schedule=preset.schedule, seed=job.seed, workers=preset.workers, precision=preset.precision,
                        ckpt_every=ckpt_every, log_every=25, progress=False,
                        # validation every tenth of the run; without validation data the same setting keeps
                        # checkpoints to ckpt_every instead of every epoch's end (8 steps on 35 frames: 25 MB each)

@@ -11,13 +11,14 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 # %% auto #0
 __all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'error_line', 'main', 'geometry_selfcheck',
-           'demo_steps_store', 'demo_steps', 'demo_table_markdown', 'run_demo', 'cli_demo']
+           'demo_steps_store', 'demo_steps', 'demo_table_markdown', 'time_to_accuracy_line', 'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -247,7 +248,8 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
         torch.set_num_threads(threads)
 
 # width 0.5, lr 1e-3, the regularisers warmed up: the best of `bench/time_to_accuracy.py`'s rows at 10 minutes on one
-# thread of a 2-core machine (results/time-to-accuracy; the report's *Learning per minute*)
+# thread of a 2-core machine (results/time-to-accuracy; the report's *Learning per minute*: a cosine schedule from 2e-3,
+# a higher or lower width, smoothness or frame count stay within the seeds' spread)
 DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequences=1, test_frames=30,
                    width=0.5, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
 DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of both methods (see `losses`)
@@ -299,6 +301,35 @@ def demo_table_markdown(rows: list, size, steps: int, batch_size: int, width: fl
     return (f"Held-out synthetic world, {size[1]}x{size[0]}, {steps} steps of batch {batch_size} per method "
             f"(width {width}); Abs Rel etc. after per-image median scaling; `abs_rel_moving`: moving-car pixels only.\n\n"
             + markdown_table(rows) + "\n")
+
+def time_to_accuracy_line(folder, minutes: float = 10) -> str:
+    """One line: SfmLearner-Pytorch's own code (row `peer`) and our best row of `bench/time_to_accuracy.py` after
+    `minutes` of training on the demo's world (the nearest budget measured; ours: the best mean of the rows with the
+    most seeds there), from the bench's `curve.csv` in `folder`
+    (mean ± sd over seeds) and the CPU of its `meta.json`. The peer's code lives beside a checkout, not in the package,
+    so the demo shows the bench's committed numbers beside its own."""
+    from pathlib import Path
+    import pandas as pd
+    folder = Path(folder)
+    if not (folder / "curve.csv").is_file():
+        raise FileNotFoundError(f"{folder / 'curve.csv'}: written by `python bench/time_to_accuracy.py --table --results {folder}`")
+    cv = pd.read_csv(folder / "curve.csv")
+    if not len(cv): raise ValueError(f"{folder / 'curve.csv'}: no runs")
+    m = float(cv.minutes.iloc[int(np.argmin(np.abs(cv.minutes.to_numpy(float) - minutes)))])
+    at = cv[cv.minutes == m]
+    g = at.groupby("row").abs_rel.agg(["mean", "std", "count"])
+    show = lambda r: f"{g.loc[r, 'mean']:.3f}" + (f" ± {g.loc[r, 'std']:.3f} ({g.loc[r, 'count']} seeds)" if g.loc[r, "count"] > 1 else " (1 seed)")
+    ours = g[g.index.isin(at[at.kind == "ours"].row)]
+    ours = ours[ours["count"] == ours["count"].max()] if len(ours) else ours   # the best mean of the rows with the most seeds
+    parts = []
+    if "peer" in g.index: parts.append(f"SfmLearner-Pytorch's own code (width 1, lr 2e-4) {show('peer')}")
+    if len(ours): parts.append(f"our best row, `{ours['mean'].idxmin()}`, {show(ours['mean'].idxmin())}")
+    cpu = ""
+    if (folder / "meta.json").is_file():
+        cpus = sorted({i.get("cpu") or "?" for i in json.loads((folder / "meta.json").read_text()).get("invocations", [])})
+        if cpus: cpu = f" on {', '.join(cpus)}"
+    return (f"On the demo's world after {m:g} minutes of training steps on one thread{cpu}, two runs at a time "
+            f"(`bench/time_to_accuracy.py`): " + "; ".join(parts) + ".")
 
 def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: int = 0, workers=1,
              verbose: bool = True, results=None, argv: str | None = None, steps: int | None = None,
@@ -354,9 +385,14 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     cfgs = [job_config(Job("final", "final", (wu,), seed), p, train_root, val_root, out / "runs"),
             job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005), wu), seed), p, train_root, val_root, out / "runs")]
     say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
-        f"(batch {p.batch_size}, width {p.width}, "
+        f"(batch {p.batch_size}, width {p.width}, lr {p.lr:g}{' to 0 (cosine)' if p.schedule == 'cosine' else ''}, "
         f"{resolve_precision(TrainConfig(precision=p.precision), torch.device('cpu'))} on CPU, the regularisers ramped up over "
         f"the first {wu[1]} steps); logs in {out / 'runs'}")
+    from epipolar_sfm.ablation import _done
+    reused = [name for name, c in zip(("final", "sfmlearner"), cfgs) if _done(Path(c.out), c)]
+    if reused:                                    # a rerun over finished runs evaluates them again, it does not retrain
+        res["reused_runs"] = reused
+        say(f"   {' and '.join(reused)} already trained in {out / 'runs'}: reused (another --out, or that folder deleted, trains anew)")
     status = run_jobs(cfgs, p.parallel, p.threads, progress=verbose)
     failed = [k for k, v in status.items() if v]
     if failed: raise RuntimeError(f"training failed for {failed}; see train.out in those folders")
@@ -379,6 +415,11 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
                        frames=tuple(np.linspace(2, p.test_frames - 3, 3).round().astype(int)))
     res.update(steps=steps, table=rows, seconds=time.time() - t0, depth_table=str(out / "depth_table.md"), figure=str(fig))
     say("\n" + md)
+    from epipolar_sfm.core import repo_root
+    tta = (repo_root() or Path.cwd()) / "results" / "time-to-accuracy"
+    if not quick and (tta / "curve.csv").is_file():      # the bench's committed numbers on this world, where a checkout has them
+        try: res["beside"] = time_to_accuracy_line(tta, minutes); say(res["beside"])
+        except (OSError, ValueError, KeyError) as e: say(f"({tta / 'curve.csv'} not read: {e})")
     say(f"demo finished in {res['seconds'] / 60:.1f} min: {out / 'depth_table.md'}, {out / 'depth_table.csv'}, {fig}")
     atomic_write_text(out / "demo.json", json.dumps({k: v for k, v in res.items()}, indent=1, default=str) + "\n")
     if results is not None:                       # one table, one invocation: an older meta.json there is replaced

@@ -19,7 +19,7 @@ import pandas as pd
 from .core import repo_root
 from .ablation import PAPER_TABLE3, flattened_entries, paired_claims, study_tables
 from .tables import PAPER_TABLE2
-from .cli import demo_table_markdown
+from .cli import demo_table_markdown, time_to_accuracy_line
 
 # %% ../nbs/15_report.ipynb #25ffb035
 def results_root(root=None) -> Path:
@@ -71,7 +71,8 @@ def curves_markdown(study) -> str:
 
 def demo_markdown(root=None) -> str:
     """The demo's table as `epipolar-sfm demo --results results/demo` committed it: `depth_table.csv` under the caption
-    the demo writes (`cli.demo_table_markdown`), and a line that says where, when and how long it ran (`meta.json`)."""
+    the demo writes (`cli.demo_table_markdown`), and a line that says where, when and how long it ran (`meta.json`), with SfmLearner-Pytorch's code and our best row
+    of `bench/time_to_accuracy.py` at the same minutes where the demo found them (`demo.json`'s `beside`)."""
     d = results_root(root) / "demo"
     for f in ("depth_table.csv", "demo.json", "meta.json"):
         if not (d / f).is_file(): raise FileNotFoundError(f"{d / f}: written by `epipolar-sfm demo --results {d}`")
@@ -80,7 +81,9 @@ def demo_markdown(root=None) -> str:
     md = demo_table_markdown(pd.read_csv(d / "depth_table.csv").to_dict("records"), p["size"], demo["steps"],
                              p["batch_size"], p["width"])
     return md + (f"\nThe whole demo: {study_minutes(meta):.1f} min on {inv.get('cpu') or 'an unrecorded CPU'} "
-                 f"({inv.get('cores')} cores), {str(inv.get('date'))[:10]}, commit {inv.get('commit')}.\n")
+                 f"({inv.get('cores')} cores), {str(inv.get('date'))[:10]}, commit {inv.get('commit')}."
+                 + (f" It reused the finished runs of `{'`, `'.join(demo['reused_runs'])}` in its folder." if demo.get("reused_runs") else "")
+                 + (f" {demo['beside']}" if demo.get("beside") else "") + "\n")
 
 def own_footage_markdown(folder) -> str:
     """The table of `bench/own_footage.py`'s `results.csv` (one row per footage) with the line that says how it was
@@ -98,7 +101,7 @@ def own_footage_markdown(folder) -> str:
                      f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |")
     return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + "\n".join(lines) + "\n")
 
-# %% ../nbs/15_report.ipynb #f0cc8205
+# %% ../nbs/15_report.ipynb #5c437538
 def time_to_accuracy_markdown(folder) -> str:
     """`bench/time_to_accuracy.py`'s table (`table.md`: held-out Abs Rel per row and budget of minutes) under a line that
     says how it was measured (its `meta.json`: the runs, their machine and minutes)."""
@@ -253,7 +256,7 @@ def provenance_table(root=None) -> "pd.DataFrame":
         dates = sorted({str(i.get("date"))[:10] for i in inv if i.get("date")})
         commits = [str(i.get("commit") or i.get("landed_in")) for i in inv if i.get("commit") or i.get("landed_in")]
         cpus = sorted({str(i["cpu"]) for i in inv if i.get("cpu")})
-        p = m["preset"]
+        p = m.get("preset") or inv[0]                      # a bench without a preset records its runs' threads per invocation
         out.append(dict(study=f.relative_to(res).as_posix(), command=m.get("command", ""),
                         dates=" to ".join([dates[0], dates[-1]] if len(dates) > 1 else dates) or "not recorded",
                         commits=" ".join(dict.fromkeys(commits)) or "not recorded",

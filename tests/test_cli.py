@@ -41,6 +41,15 @@ def test_demo_runs_and_passes(tmp_path):
     assert (res_dir / "depth_table.md").read_text() == demo_table_markdown(
         pd.read_csv(res_dir / "depth_table.csv").to_dict("records"), meta["preset"]["size"], res["steps"],
         meta["preset"]["batch_size"], meta["preset"]["width"])
+    # the same command again over the finished runs: it says it reuses them, and scores them to the same table
+    assert "reused_runs" not in res, res
+    r = run("demo", "--quick", "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "already trained" in r.stdout and "reused" in r.stdout, r.stdout
+    again = json.loads((out / "demo.json").read_text())
+    assert again["reused_runs"] == ["final", "sfmlearner"], again
+    for a, b in zip(again["table"], res["table"]):            # one machine, the same checkpoints (4 decimals kept)
+        assert a["method"] == b["method"] and abs(a["abs_rel"] - b["abs_rel"]) <= 2e-4, (a, b)
 
 
 def test_unknown_command_is_a_clear_error():
