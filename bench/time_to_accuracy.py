@@ -322,7 +322,7 @@ def table(a):
     for i, k in enumerate(order):
         sub = g[g.row == k]
         ax.plot(sub.minutes, sub.abs_rel, "o-" if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"],
-                color="black" if ROWS[k]["kind"] == "peer" and k == "peer" else colours[(2 * i) % 20 + (2 * i) // 20])
+                color="black" if k == "peer" else colours[(2 * i) % 20 + (2 * i) // 20])
         pts = df[df.row == k]
         ax.scatter(pts.minutes, pts.abs_rel, s=8, color=ax.lines[-1].get_color(), alpha=0.5)
     ax.axhline(const, color="grey", lw=1, ls=":", label="constant depth")

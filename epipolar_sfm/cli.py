@@ -256,7 +256,6 @@ DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of bot
 
 def demo_steps_store() -> Path:
     "Where the demo keeps the step counts it timed: `$EPIPOLAR_SFM_CACHE/demo_steps.json`, else `~/.cache/epipolar_sfm/`."
-    from pathlib import Path
     return Path(os.environ.get("EPIPOLAR_SFM_CACHE") or Path.home() / ".cache" / "epipolar_sfm") / "demo_steps.json"
 
 def demo_steps(preset, minutes: float, spent: float, store=None, retime: bool = False) -> tuple:
@@ -267,7 +266,6 @@ def demo_steps(preset, minutes: float, spent: float, store=None, retime: bool = 
     keyed by the CPU, its cores, torch's version, the preset's size, width, batch, threads and runs at a time, and the
     minutes; every later demo there reads it back (`retime`: time again). The same seed then trains the same steps
     and prints the same table: a step count read off a clock under varying load would not."""
-    from pathlib import Path
     from epipolar_sfm.ablation import machine_info
     from epipolar_sfm.core import atomic_write_text
     store = Path(store) if store is not None else demo_steps_store()
@@ -308,7 +306,6 @@ def time_to_accuracy_line(folder, minutes: float = 10) -> str:
     most seeds there), from the bench's `curve.csv` in `folder`
     (mean ± sd over seeds) and the CPU of its `meta.json`. The peer's code lives beside a checkout, not in the package,
     so the demo shows the bench's committed numbers beside its own."""
-    from pathlib import Path
     import pandas as pd
     folder = Path(folder)
     if not (folder / "curve.csv").is_file():
@@ -340,7 +337,6 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     `demo.json` there beside a `meta.json` (the preset, the seed, the command and this invocation's date, commit, CPU,
     threads and seconds; `ablation.write_meta`). Returns the numbers."""
     import dataclasses as dc
-    from pathlib import Path
     from epipolar_sfm.ablation import Preset, make_benchmark, make_validation_world, job_config, Job, run_jobs, depth_figure
     from epipolar_sfm.train import TrainConfig, resolve_precision
     from epipolar_sfm.core import atomic_path, atomic_write_text
