@@ -12,6 +12,11 @@ truth, beside the constant depth (median scaled, the same protocol).
 Footage:
   kitti360-stop   35 real KITTI-360 frames of a town street (`shared/fixtures/kitti360_slice`, 3000-3034) with a stop
                   of 12 frames at 3017 (the frame repeated, a queue at a light); scored on 3035-3049 against the lidar
+  kitti360-queue  the same real frames, stop and held-out frames with a car pasted at the same pixels of every frame
+                  (a follower in the queue ahead: 1.8 x 1.4 m at 9 m on the road, its pixels cut from frame 3000's
+                  parked car); its depth in the held-out frames' ground truth is the plane's 9 m where the lidar had a
+                  point. `follower_depth` is the median of the predicted depth over the pasted car (median scaled
+                  like the rest) over its true 9 m: a run that puts the follower at infinity reads far above 1
   synthetic-hard  the synthetic world with a stop and two cars that drive with the camera (120 frames, world 0);
                   scored on the held-out world (seed 1000, 40 frames) against its dense depth
   synthetic-plain the synthetic world without either (same sizes): nothing should be switched on
@@ -106,6 +111,77 @@ def make_kitti360_stop(d: Path) -> tuple:
     return frames, K, ["--data", str(src), "--frames", "3035-3049"]
 
 
+QUEUE_CAR = dict(width_m=1.8, height_m=1.4, depth_m=9.0, camera_height_m=1.55, crop=(185, 270, 1095, 1230))
+
+
+def queue_box(K) -> tuple:
+    "(top, bottom, left, right) pixels of the pasted follower in a full-size KITTI-360 frame with intrinsics K (fx fy cx cy)."
+    fx, fy, cx, cy = K
+    c = QUEUE_CAR
+    bottom = cy + fy * c["camera_height_m"] / c["depth_m"]                 # where the road plane is 9 m away
+    h, w = fy * c["height_m"] / c["depth_m"], fx * c["width_m"] / c["depth_m"]
+    return int(round(bottom - h)), int(round(bottom)), int(round(cx - w / 2)), int(round(cx + w / 2))
+
+
+def _paste_follower(img, car, box):
+    import cv2
+    t, b, l, r = box
+    out = img.copy()
+    out[t:b, l:r] = cv2.resize(car, (r - l, b - t), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def make_kitti360_queue(d: Path) -> tuple:
+    "KITTI-360 with a stop and a follower pasted in every frame: (frames folder, K, eval-depth args on the pasted held-out frames)."
+    import cv2
+    src = fixture("kitti360_slice")
+    if src is None: raise FileNotFoundError("shared/fixtures/kitti360_slice: not found (the kitti360-queue footage needs it)")
+    K = [float(x) for x in (src / "K.txt").read_text().split()[:4]]
+    box = queue_box(K)
+    y0, y1, x0, x1 = QUEUE_CAR["crop"]
+    car = cv2.imread(str(src / "frames" / "0000003000.png"))[y0:y1, x0:x1]
+    frames, test = d / "frames", d / "test"
+    if not (frames / "K.txt").is_file():
+        frames.mkdir(parents=True, exist_ok=True)
+        train = [f for f in sorted((src / "frames").glob("*.png")) if 3000 <= int(f.stem) <= 3034]
+        order = list(range(18)) + [17] * 12 + list(range(18, 35))           # the same stop as kitti360-stop
+        for i, j in enumerate(order):
+            cv2.imwrite(str(frames / f"{i:06d}.png"), _paste_follower(cv2.imread(str(train[j])), car, box))
+        shutil.copy(src / "K.txt", frames / "K.txt")
+    if not (test / "K.txt").is_file():
+        (test / "frames").mkdir(parents=True, exist_ok=True); (test / "depth").mkdir(parents=True, exist_ok=True)
+        t, b, l, r = box
+        for f in sorted((src / "frames").glob("*.png")):
+            if not 3034 <= int(f.stem) <= 3049: continue                      # 3034: the first held-out frame's source
+            cv2.imwrite(str(test / "frames" / f.name), _paste_follower(cv2.imread(str(f)), car, box))
+            dep = cv2.imread(str(src / "depth" / f.name), cv2.IMREAD_UNCHANGED)
+            patch = dep[t:b, l:r]
+            patch[patch > 0] = int(round(QUEUE_CAR["depth_m"] * 256))          # the car hides what the lidar saw there
+            cv2.imwrite(str(test / "depth" / f.name), dep)
+        shutil.copy(src / "K.txt", test / "K.txt")
+    return frames, K, ["--data", str(test), "--frames", "3035-3049"]
+
+
+def follower_depth(run: Path, test: Path, K) -> float:
+    """Median over the held-out frames of the predicted depth over the pasted follower, median scaled by the frame's
+    ground truth (as eval-depth scales it), over its true depth: 1 is right; far above 1, the follower went to infinity."""
+    import cv2
+    import numpy as np
+    from epipolar_sfm.kitti import read_image
+    from epipolar_sfm.train import load_checkpoint, predict_depth
+    m = load_checkpoint(run)
+    t, b, l, r = queue_box(K)
+    out = []
+    for n in range(3035, 3050):
+        img, prev = read_image(test / "frames" / f"{n:010d}.png"), read_image(test / "frames" / f"{n - 1:010d}.png")
+        pred = predict_depth(m, img, prev)
+        gt = cv2.imread(str(test / "depth" / f"{n:010d}.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 256
+        ok = (gt > 1e-3) & (gt < 80)
+        pred = pred * np.median(gt[ok]) / np.median(pred[ok])
+        out.append(np.median(pred[t:b, l:r]) / QUEUE_CAR["depth_m"])
+    return float(np.median(out))
+
+
 def make_synthetic(d: Path, hard: bool) -> tuple:
     "A synthetic world as a folder of frames: (frames folder, K, eval-depth args on the held-out world)."
     from epipolar_sfm.data import KittiOdometry
@@ -123,6 +199,7 @@ def make_synthetic(d: Path, hard: bool) -> tuple:
 
 
 FOOTAGE = {"kitti360-stop": make_kitti360_stop,
+           "kitti360-queue": make_kitti360_queue,
            "synthetic-hard": lambda d: make_synthetic(d, True),
            "synthetic-plain": lambda d: make_synthetic(d, False)}
 
@@ -148,6 +225,7 @@ def run_footage(name: str, out: Path, steps: int, recipe: dict) -> dict:
                loss=json.dumps(cfg["loss"], sort_keys=True), steps=cfg["steps"], minutes=round(train_s / 60, 2),
                **{f"depth_{k}": v for k, v in r["model"].items()}, const_abs_rel=r["constant"]["abs_rel"],
                n_images=r["n_images"])
+    if name == "kitti360-queue": row["follower_depth"] = round(follower_depth(run, d / "test", K), 3)
     with atomic_path(res_json, suffix=".json") as tmp: Path(tmp).write_text(json.dumps(row, indent=1) + "\n")
     return row
 

@@ -4,7 +4,7 @@ time_step.py`) in the same run, so that the ratio is measured under the same loa
 
 Usage: python bench/step.py [--variant final] [--batch 4] [--size 128 416] [--iters 5] [--warmup 2] [--rounds 2]
                             [--width 1] [--dtypes fp32,bf16] [--formats nchw,channels_last] [--compile] [--device cpu|cuda]
-                            [--no-peer] [--breakdown]
+                            [--no-peer] [--breakdown] [--scales upsample:4,per-scale:4,upsample:1]
 
 Prints one JSON line per configuration and round:
   {"variant", "dtype", "memory_format", "compile", "ms_per_step", "snippets_per_s", "gflop_per_step", "gflop_per_s"}
@@ -12,6 +12,9 @@ and one per peer run: {"peer": "SfmLearner-Pytorch", "ms_per_step": {"fp32", "bf
 the best step of each side and their ratio. GFLOP from torch's FlopCounterMode (one float32 step; convolutions and
 matmuls only). Times are medians over --iters steps after --warmup. The machine may be shared: compare within a run.
 --breakdown adds the depth net, the pose net and the loss alone (forward + backward) for each configuration.
+--scales times the multi-scale loss in other forms (`LossConfig.multiscale:n_scales`; default: the variant's own):
+upsample:4 is the paper's four scales upsampled to full resolution, per-scale:4 SfmLearner's scales at their own
+resolution, upsample:1 the full resolution alone. Only the first is the method; the others price its upsampling.
 """
 from __future__ import annotations
 
@@ -142,6 +145,7 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--breakdown", action="store_true")
+    ap.add_argument("--scales", default=None, help="comma list of MULTISCALE:N_SCALES loss forms to time (default: the variant's)")
     a = ap.parse_args(argv)
     if a.threads: torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
@@ -149,18 +153,26 @@ def main(argv=None):
     v = variant(a.variant)
     if a.width is not None: v = dataclasses.replace(v, net=dataclasses.replace(v.net, width=a.width))
     dtypes = (a.dtypes or ("bf16" if dev.type == "cuda" else "fp32,bf16")).split(",")
-    configs = [(d, f, c) for c in ([False, True] if a.compile else [False]) for f in a.formats.split(",") for d in dtypes]
+    own = f"{v.loss.multiscale}:{v.loss.n_scales}"
+    scales = (a.scales or own).split(",")
+    for sc in scales:
+        ms, _, n = sc.partition(":")
+        if ms not in ("upsample", "per-scale") or not n.isdigit() or int(n) < 1:
+            raise SystemExit(f"--scales: expected MULTISCALE:N_SCALES with upsample or per-scale and N >= 1, got {sc!r}")
+    loss_v = lambda sc: dataclasses.replace(v, loss=dataclasses.replace(v.loss, multiscale=sc.split(":")[0], n_scales=int(sc.split(":")[1])))
+    configs = [(d, f, c, sc) for sc in scales for c in ([False, True] if a.compile else [False]) for f in a.formats.split(",")
+               for d in dtypes]
     peer = not a.no_peer and dev.type == "cpu"
     print(f"# torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}, batch {B}, {H}x{W}, "
           f"variant {a.variant}, width {v.net.width}, median of {a.iters} after {a.warmup}", flush=True)
     batch = make_batch(B, H, W)
-    steps = {cfg: Step(v, batch, dev, *cfg) for cfg in configs}
+    steps = {cfg: Step(loss_v(cfg[3]), batch, dev, *cfg[:3]) for cfg in configs}
     fl = gflop(steps[configs[0]].step) if not configs[0][2] else gflop(Step(v, batch, dev, "fp32", "nchw", False).step)
     ours, theirs = [], []
     for r in range(a.rounds):
         for cfg, s in steps.items():
             t = timeit(s.step, a.iters, a.warmup, dev)
-            row = dict(variant=a.variant, dtype=cfg[0], memory_format=cfg[1], compile=cfg[2], ms_per_step=round(t * 1000, 1),
+            row = dict(variant=a.variant, dtype=cfg[0], memory_format=cfg[1], compile=cfg[2], scales=cfg[3], ms_per_step=round(t * 1000, 1),
                        snippets_per_s=round(B / t, 2), gflop_per_step=round(fl, 1), gflop_per_s=round(fl / t, 1), round=r)
             if a.breakdown:
                 row["parts_ms"] = {k: round(timeit(f, a.iters, 1, dev) * 1000, 1) for k, f in s.parts().items()}
@@ -168,15 +180,16 @@ def main(argv=None):
         if peer:
             p = run_peer(a.iters, a.warmup); p["round"] = r
             print(json.dumps(p), flush=True); theirs.append(p)
-    best = min(ours, key=lambda r: r["ms_per_step"])
-    print(f"\n{'configuration':40s} {'ms/step (best of rounds)':>26s}")
+    method = [r for r in ours if r["scales"] == own] or ours        # the best step of the method's own loss
+    best = min(method, key=lambda r: r["ms_per_step"])
+    print(f"\n{'configuration':48s} {'ms/step (best of rounds)':>26s}")
     for cfg in configs:
-        rs = [r for r in ours if (r["dtype"], r["memory_format"], r["compile"]) == cfg]
-        print(f"{a.variant + ' ' + ' '.join(map(str, cfg)):40s} {min(r['ms_per_step'] for r in rs):26.1f}")
+        rs = [r for r in ours if (r["dtype"], r["memory_format"], r["compile"], r["scales"]) == cfg]
+        print(f"{a.variant + ' ' + ' '.join(map(str, cfg)):48s} {min(r['ms_per_step'] for r in rs):26.1f}")
     if theirs and all("ms_per_step" in p for p in theirs):
         pv = [x for p in theirs for x in p["ms_per_step"].values() if isinstance(x, (int, float))]
         pb = min(pv)
-        print(f"{'SfmLearner-Pytorch (best of fp32, bf16)':40s} {pb:26.1f}")
+        print(f"{'SfmLearner-Pytorch (best of fp32, bf16)':48s} {pb:26.1f}")
         print(f"\nbest {a.variant} step / best peer step = {best['ms_per_step']:.0f} / {pb:.0f} = {best['ms_per_step'] / pb:.2f}"
               f"   ({best['gflop_per_s']:.0f} GFLOP/s reached by ours; {fl:.1f} GFLOP per step)")
     return 0

@@ -66,6 +66,14 @@ ROWS = {
                                     variant="final", width=0.5, lr=2e-3, loss={}, schedule="cosine", steps=1100),
     "final-w0.5-cos10-lr3e-3": dict(kind="ours", label="ours final, width 0.5, lr 3e-3 to 0 (cosine over 1100 steps)",
                                     variant="final", width=0.5, lr=3e-3, loss={}, schedule="cosine", steps=1100),
+    "final-w0.5-prior": dict(kind="ours", label="ours final, width 0.5, lr 1e-3, five-point pose prior 1.0 (beyond the paper)",
+                             variant="final", width=0.5, lr=1e-3, loss={"lambda_pose_prior": 1.0}),
+    "final-w0.5-minrep": dict(kind="ours", label="ours final, width 0.5, lr 1e-3, per-pixel minimum over the sources (monodepth2)",
+                              variant="final", width=0.5, lr=1e-3, loss={"min_reprojection": True}),
+    "final-416": dict(kind="ours", label="ours final, width 0.25, lr 1e-3, 416x128 (the held-out world at 416x128)",
+                      variant="final", width=0.25, lr=1e-3, loss={}, size=(128, 416)),
+    "final-w0.5-b2": dict(kind="ours", label="ours final, width 0.5, lr 1e-3, batch 2", variant="final", width=0.5, lr=1e-3,
+                          loss={}, batch=2),
     "sfmlearner": dict(kind="ours", label="ours sfmlearner, width 0.25, lr 1e-3, smoothness 0.005", variant="sfmlearner",
                        width=0.25, lr=1e-3, loss={"lambda_smooth": 0.005}),
     "sfmlearner-w0.5": dict(kind="ours", label="ours sfmlearner, width 0.5, lr 1e-3, smoothness 0.005 (the demo's)",
@@ -73,12 +81,15 @@ ROWS = {
 }
 
 
-def worlds(data: Path, seed: int, frames: int = 1) -> tuple:
-    "The demo's training and held-out worlds (`cli.DEMO_PRESET`), with `frames` times the training frames; rendered once."
+def worlds(data: Path, seed: int, frames: int = 1, size=None) -> tuple:
+    """The demo's training and held-out worlds (`cli.DEMO_PRESET`), with `frames` times the training frames, at `size`
+    (H, W; None: the demo's) for both; rendered once."""
     import dataclasses as dc
     from epipolar_sfm.ablation import Preset, make_benchmark
     from epipolar_sfm.cli import DEMO_PRESET
-    p = Preset(**DEMO_PRESET, steps=1)
+    p, base = Preset(**DEMO_PRESET, steps=1), data
+    if size is not None and tuple(size) != tuple(p.size):
+        p = dc.replace(p, size=tuple(size)); data = data / f"size{p.size[1]}x{p.size[0]}"
     if frames != 1: p = dc.replace(p, train_frames=p.train_frames * frames)
     sub = data if frames == 1 else data / f"frames{p.train_frames}"
     import fcntl                                           # runs started together render (and cache) a world once
@@ -86,7 +97,7 @@ def worlds(data: Path, seed: int, frames: int = 1) -> tuple:
     with open(sub / ".render.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         train_root, test_root = make_benchmark(sub, p, seed, workers=1, progress=False)
-    return train_root, test_root if frames == 1 else worlds(data, seed)[1], tuple(p.size)
+    return train_root, test_root if frames == 1 else worlds(base, seed, size=size)[1], tuple(p.size)
 
 
 def _kept(run: Path, minutes: float) -> Path: return run / "kept" / f"min-{minutes:g}.pt"
@@ -97,7 +108,7 @@ def train_ours(spec, run: Path, train_root, size, budgets, seed):
     from epipolar_sfm.train import TrainConfig, read_checkpoint, train
     for m in budgets:
         if _kept(run, m).is_file(): continue
-        cfg = TrainConfig(data=str(train_root), variant=spec["variant"], size=size, batch_size=4, steps=spec.get("steps", 10 ** 7),
+        cfg = TrainConfig(data=str(train_root), variant=spec["variant"], size=size, batch_size=spec.get("batch", 4), steps=spec.get("steps", 10 ** 7),
                           lr=spec["lr"], schedule=spec.get("schedule", "constant"),
                           seed=seed, workers=0, net={"width": spec["width"]} if spec["width"] != 1 else {},
                           loss={**dict([WARMUP]), **spec["loss"]}, footage="off", precision="fp32",
@@ -236,7 +247,7 @@ def run_row(name: str, a) -> Path:
     spec = ROWS[name]
     run = Path(a.runs) / f"{name}-s{a.seed}"
     run.mkdir(parents=True, exist_ok=True)
-    train_root, test_root, size = worlds(Path(a.data), 0, spec.get("frames", 1))
+    train_root, test_root, size = worlds(Path(a.data), 0, spec.get("frames", 1), spec.get("size"))
     budgets = [m for m in a.budgets if m <= a.minutes]
     (train_ours if spec["kind"] == "ours" else train_peer)(spec, run, train_root, size, budgets, a.seed)
     val_ds = pb.val_dataset(test_root, size)

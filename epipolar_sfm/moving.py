@@ -114,7 +114,7 @@ def moving_mask(img_t: np.ndarray, img_s: np.ndarray, K, E=None, R=None, t=None,
     return dict(moving=still, still=still, off=np.zeros_like(still), reliable=reliable, textured=tex)
 
 # %% ../nbs/16_moving.ipynb #49f28fe4
-FOLLOWERS_ON = 0.01      # share of textured pixels that keep their place while the camera moves: the flow mask goes on
+FOLLOWERS_ON = 0.002     # share of textured pixels that keep their place while the camera moves: the still mask goes on
 MOVING_ON = 0.05         # share of textured pixels off their epipolar lines (or moving the wrong way) that does the same
 
 def footage_line(stats: dict) -> str:
@@ -134,9 +134,9 @@ def choose_loss(stats: dict | None) -> tuple:
     f, m = stats["followers"], stats["moving"]
     if f >= FOLLOWERS_ON:
         return ({"still_threshold": STILL_THRESHOLD},
-                f"followers {100 * f:.1f}% >= {100 * FOLLOWERS_ON:.0f}% of the textured pixels: the still mask on")
+                f"followers {100 * f:.1f}% >= {100 * FOLLOWERS_ON:.1f}% of the textured pixels: the still mask on")
     if m >= MOVING_ON:
         return {}, (f"moving {100 * m:.1f}% >= {100 * MOVING_ON:.0f}% of the textured pixels: `--loss flow_mask=true` "
                     "leaves them out of the photometric terms")
-    return {}, (f"nothing switched on (followers {100 * f:.1f}% < {100 * FOLLOWERS_ON:.0f}%, moving {100 * m:.1f}% < "
+    return {}, (f"nothing switched on (followers {100 * f:.2f}% < {100 * FOLLOWERS_ON:.1f}%, moving {100 * m:.1f}% < "
                 f"{100 * MOVING_ON:.0f}% of the textured pixels)")

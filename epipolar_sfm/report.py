@@ -92,13 +92,15 @@ def own_footage_markdown(folder) -> str:
     for f in ("results.csv", "meta.json"):
         if not (folder / f).is_file(): raise FileNotFoundError(f"{folder / f}: written by `python bench/own_footage.py --results {folder}`")
     df, meta = pd.read_csv(folder / "results.csv"), json.loads((folder / "meta.json").read_text())
-    lines = ["| footage | frames | followers | moving | loss | steps | minutes | Abs Rel | RMSE | δ<1.25 | constant depth |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    fol = "follower_depth" in df.columns and df.follower_depth.notna().any()   # footage with a follower of known depth
+    lines = ["| footage | frames | followers | moving | loss | steps | minutes | Abs Rel | RMSE | δ<1.25 | constant depth |"
+             + (" follower's depth / truth |" if fol else ""), "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if fol else "")]
     pct = lambda x: "" if pd.isna(x) else f"{100 * x:.1f}%"
     for _, r in df.iterrows():
         loss = ", ".join(f"{k}={v}" for k, v in json.loads(r["loss"]).items())
         lines.append(f"| {r['footage']} | {r['frames']} | {pct(r['followers'])} | {pct(r['moving'])} | {loss} | {r['steps']} | "
-                     f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |")
+                     f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |"
+                     + ((f" {r['follower_depth']:.2f} |" if pd.notna(r["follower_depth"]) else " |") if fol else ""))
     return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + "\n".join(lines) + "\n")
 
 # %% ../nbs/15_report.ipynb #5c437538
