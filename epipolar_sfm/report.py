@@ -94,7 +94,7 @@ def own_footage_markdown(folder) -> str:
     df, meta = pd.read_csv(folder / "results.csv"), json.loads((folder / "meta.json").read_text())
     fol = "follower_depth" in df.columns and df.follower_depth.notna().any()   # footage with a follower of known depth
     lines = ["| footage | frames | followers | moving | loss | steps | minutes | Abs Rel | RMSE | δ<1.25 | constant depth |"
-             + (" follower's depth / truth |" if fol else ""), "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if fol else "")]
+             + (" follower / truth |" if fol else ""), "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if fol else "")]
     pct = lambda x: "" if pd.isna(x) else f"{100 * x:.1f}%"
     for _, r in df.iterrows():
         loss = ", ".join(f"{k}={v}" for k, v in json.loads(r["loss"]).items())
