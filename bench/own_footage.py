@@ -96,6 +96,9 @@ def _cli(args: list, log) -> None:
     if r.returncode != 0: raise RuntimeError(f"epipolar-sfm {args[0]} failed (exit {r.returncode}); see {log.name}")
 
 
+STOP_ORDER = list(range(18)) + [17] * 12 + list(range(18, 35))   # of frames 3000-3034: 3017 stands for 13 frames
+
+
 def make_kitti360_stop(d: Path) -> tuple:
     "The KITTI-360 footage with a stop: (frames folder, K, eval-depth args)."
     src = fixture("kitti360_slice")
@@ -104,8 +107,7 @@ def make_kitti360_stop(d: Path) -> tuple:
     if not (frames / "K.txt").is_file():
         frames.mkdir(parents=True, exist_ok=True)
         train = [f for f in sorted((src / "frames").glob("*.png")) if 3000 <= int(f.stem) <= 3034]
-        order = list(range(18)) + [17] * 12 + list(range(18, 35))           # frame 3017 stands for 13 frames
-        for i, j in enumerate(order): shutil.copy(train[j], frames / f"{i:06d}.png")
+        for i, j in enumerate(STOP_ORDER): shutil.copy(train[j], frames / f"{i:06d}.png")
         shutil.copy(src / "K.txt", frames / "K.txt")
     K = [float(x) for x in (src / "K.txt").read_text().split()[:4]]
     return frames, K, ["--data", str(src), "--frames", "3035-3049"]
@@ -144,8 +146,7 @@ def make_kitti360_queue(d: Path) -> tuple:
     if not (frames / "K.txt").is_file():
         frames.mkdir(parents=True, exist_ok=True)
         train = [f for f in sorted((src / "frames").glob("*.png")) if 3000 <= int(f.stem) <= 3034]
-        order = list(range(18)) + [17] * 12 + list(range(18, 35))           # the same stop as kitti360-stop
-        for i, j in enumerate(order):
+        for i, j in enumerate(STOP_ORDER):                                   # the same stop as kitti360-stop
             cv2.imwrite(str(frames / f"{i:06d}.png"), _paste_follower(cv2.imread(str(train[j])), car, box))
         shutil.copy(src / "K.txt", frames / "K.txt")
     if not (test / "K.txt").is_file():
@@ -167,6 +168,7 @@ def follower_depth(run: Path, test: Path, K) -> float:
     ground truth (as eval-depth scales it), over its true depth: 1 is right; far above 1, the follower went to infinity."""
     import cv2
     import numpy as np
+    from epipolar_sfm.eval_depth import scale_and_clip
     from epipolar_sfm.kitti import read_image
     from epipolar_sfm.train import load_checkpoint, predict_depth
     m = load_checkpoint(run)
@@ -177,8 +179,8 @@ def follower_depth(run: Path, test: Path, K) -> float:
         pred = predict_depth(m, img, prev)
         gt = cv2.imread(str(test / "depth" / f"{n:010d}.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 256
         ok = (gt > 1e-3) & (gt < 80)
-        pred = pred * np.median(gt[ok]) / np.median(pred[ok])
-        out.append(np.median(pred[t:b, l:r]) / QUEUE_CAR["depth_m"])
+        _, ratio = scale_and_clip(gt[ok], pred[ok])                            # eval-depth's median scaling
+        out.append(np.median(pred[t:b, l:r]) * ratio / QUEUE_CAR["depth_m"])
     return float(np.median(out))
 
 
