@@ -66,6 +66,19 @@ ROWS = {
                                     variant="final", width=0.5, lr=2e-3, loss={}, schedule="cosine", steps=1100),
     "final-w0.5-cos10-lr3e-3": dict(kind="ours", label="ours final, width 0.5, lr 3e-3 to 0 (cosine over 1100 steps)",
                                     variant="final", width=0.5, lr=3e-3, loss={}, schedule="cosine", steps=1100),
+    "final-w0.5-cos10-lr2e-3-still": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 1100 steps), still mask 0.02 (beyond the paper)",
+                                          variant="final", width=0.5, lr=2e-3, loss={"still_threshold": 0.02}, schedule="cosine", steps=1100),
+    "final-w0.5-cos10-lr2e-3-automask": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 1100 steps), per-pixel minimum and auto-mask (monodepth2)",
+                                             variant="final", width=0.5, lr=2e-3, loss={"min_reprojection": True, "automask": True},
+                                             schedule="cosine", steps=1100),
+    "final-w0.5-nobn-lr5e-4": dict(kind="ours", label="ours final, width 0.5, lr 5e-4, no batch norm (as the peer's networks)",
+                                   variant="final", width=0.5, lr=5e-4, loss={}, net={"batch_norm": False, "pose_batch_norm": False}),
+    "final-w0.5-cos10-lr2e-3-perscale": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 1400 steps), each scale's loss at its own resolution (SfMLearner's)",
+                                             variant="final", width=0.5, lr=2e-3, loss={"multiscale": "per-scale"}, schedule="cosine", steps=1400),
+    "final-w0.5-cos20-lr2e-3": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 2400 steps, about 20 min)",
+                                    variant="final", width=0.5, lr=2e-3, loss={}, schedule="cosine", steps=2400),
+    "final-w0.5-cos40-lr2e-3": dict(kind="ours", label="ours final, width 0.5, lr 2e-3 to 0 (cosine over 4800 steps, about 40 min)",
+                                    variant="final", width=0.5, lr=2e-3, loss={}, schedule="cosine", steps=4800),
     "final-w0.5-prior": dict(kind="ours", label="ours final, width 0.5, lr 1e-3, five-point pose prior 1.0 (beyond the paper)",
                              variant="final", width=0.5, lr=1e-3, loss={"lambda_pose_prior": 1.0}),
     "final-w0.5-minrep": dict(kind="ours", label="ours final, width 0.5, lr 1e-3, per-pixel minimum over the sources (monodepth2)",
@@ -110,7 +123,7 @@ def train_ours(spec, run: Path, train_root, size, budgets, seed):
         if _kept(run, m).is_file(): continue
         cfg = TrainConfig(data=str(train_root), variant=spec["variant"], size=size, batch_size=spec.get("batch", 4), steps=spec.get("steps", 10 ** 7),
                           lr=spec["lr"], schedule=spec.get("schedule", "constant"),
-                          seed=seed, workers=0, net={"width": spec["width"]} if spec["width"] != 1 else {},
+                          seed=seed, workers=0, net={**({"width": spec["width"]} if spec["width"] != 1 else {}), **spec.get("net", {})},
                           loss={**dict([WARMUP]), **spec["loss"]}, footage="off", precision="fp32",
                           val_every=10 ** 6, ckpt_every=10 ** 6, keep_last=1, log_every=25, time_limit_min=float(m),
                           tensorboard="off", progress=False, out=str(run / "train"))
@@ -187,11 +200,48 @@ def score_peer(path: Path, val_ds) -> dict:
 
 
 # --------------------------------------------------------------------------------------------------- where the plateau is
+SUBSETS = (("moving-car pixels", lambda g, mv: mv), ("nearer than 10 m", lambda g, mv: g < 10),
+           ("10 to 30 m", lambda g, mv: (g >= 10) & (g < 30)), ("beyond 30 m", lambda g, mv: g >= 30))
+
+
+@torch.no_grad()
+def error_shares(depth_fn, val_ds, batch_size: int = 8) -> dict:
+    """Where a held-out Abs Rel comes from: for each subset of the pixels with true depth (`SUBSETS`: the moving cars of
+    the world's `moving` masks, and three depth ranges), its share of those pixels, its own Abs Rel, and its share of
+    the score. The score is `pb.evaluate`'s (per-image median scaling, the mean over an image's pixels, then over the
+    images), so a subset's share of it is the mean over images of its pixels' summed error over all the image's
+    pixels, divided by the score; the shares of the three ranges add up to 1. `depth_fn` gets the whole batch."""
+    from torch.utils.data import DataLoader
+    from epipolar_sfm.data import collate_snippets
+    per = {k: [] for k, _ in SUBSETS}; scores = []
+    for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
+        D = depth_fn(b).float()
+        mvs = b["moving"] if "moving" in b else torch.zeros_like(b["gt_depth"], dtype=torch.bool)
+        for g, p, mv in zip(b["gt_depth"], D, mvs):
+            g, p, mv = g[0].double().numpy(), p[0].double().numpy(), mv[0].numpy().astype(bool)
+            m = g > 1e-3
+            if m.sum() < 10: continue
+            p = p * np.median(g[m]) / np.median(p[m])
+            e = np.abs(g - p) / np.where(m, g, 1.0)
+            scores.append(e[m].mean())
+            for k, sel in SUBSETS:
+                s = m & sel(g, mv)
+                per[k].append((e[s].sum(), s.sum(), m.sum()))
+    score, out = float(np.mean(scores)), {}
+    for k, _ in SUBSETS:
+        a = np.array(per[k], dtype=np.float64)
+        out[f"held-out, {k}: share of the pixels"] = float(a[:, 1].sum() / a[:, 2].sum())
+        out[f"held-out, {k}: Abs Rel"] = float(a[:, 0].sum() / max(a[:, 1].sum(), 1.0))
+        out[f"held-out, {k}: share of the score"] = float(np.mean(a[:, 0] / a[:, 2]) / score)
+    return out
+
+
 @torch.no_grad()
 def diagnose(ckpt: Path, data: Path, n_batches: int = 10) -> dict:
     """Which side of a trained run limits its depth: the objective (does it prefer the truth?), the depth net or the pose
     net (the loss with each replaced by the truth), fitting (Abs Rel on the training world against the held-out one), or
-    batch norm's running statistics (the held-out score with batch statistics instead).
+    batch norm's running statistics (the held-out score with batch statistics instead); and where on the held-out
+    world the score comes from (`error_shares`).
 
     The truth is the rendered depth as unit-mean inverse depth (the depth net's normalisation; sky at 1e-3 before it) and
     the true pose T_{t->s} with its translation in that depth's unit; a predicted depth meets the true pose, and the true
@@ -238,6 +288,7 @@ def diagnose(ckpt: Path, data: Path, n_batches: int = 10) -> dict:
     state = {k: v.clone() for k, v in dn_.state_dict().items()}
     out["Abs Rel, held-out world, batch norm on batch statistics"] = score(test_root)
     dn_.load_state_dict(state); dn_.eval()
+    out.update(error_shares(lambda b: disp_to_depth(dn_(views(b))[0].float()), pb.val_dataset(test_root, size)))
     for k, v in out.items(): print(f"{k:58s} {v:.4f}")
     return out
 
@@ -328,17 +379,20 @@ def table(a):
     atomic_write_text(res / "table.md", md)
     import matplotlib; matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(10.5, 4.4))
-    colours = plt.cm.tab20(np.linspace(0, 1, 20))          # one colour a row, for up to 20 rows
+    fig, ax = plt.subplots(figsize=(11.5, max(4.4, 0.19 * len(order) + 1.2)))   # room for one legend line a row
+    colours = plt.cm.tab20(np.linspace(0, 1, 20))          # one colour a row for 20 rows, then again with other markers
     for i, k in enumerate(order):
         sub = g[g.row == k]
-        ax.plot(sub.minutes, sub.abs_rel, "o-" if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"],
+        ax.plot(sub.minutes, sub.abs_rel, ("o-" if i < 20 else "^-") if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"],
                 color="black" if k == "peer" else colours[(2 * i) % 20 + (2 * i) // 20])
         pts = df[df.row == k]
         ax.scatter(pts.minutes, pts.abs_rel, s=8, color=ax.lines[-1].get_color(), alpha=0.5)
+    pm = g[g.row == "peer"]
+    if len(pm): ax.plot(pm.minutes, 0.8 * pm.abs_rel, color="black", lw=1, ls=":", label="0.8x the peer's code (the target)")
     ax.axhline(const, color="grey", lw=1, ls=":", label="constant depth")
     ax.set_xscale("log"); ax.minorticks_off(); ax.set_xticks(mins); ax.set_xticklabels([f"{m:g}" for m in mins])
-    ax.set_ylim(min(0.9 * df.abs_rel.min(), 0.9 * const), 1.05 * max(df.abs_rel.max(), const))
+    low = min(df.abs_rel.min(), const, 0.8 * pm.abs_rel.min() if len(pm) else 1.0)
+    ax.set_ylim(0.9 * low, 1.05 * max(df.abs_rel.max(), const))
     ax.set_xlabel("minutes of training, one thread"); ax.set_ylabel("held-out Abs Rel"); ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False); fig.tight_layout()
     with atomic_path(res / "time_to_accuracy.png", suffix=".png") as tmp: fig.savefig(tmp, dpi=130)
@@ -365,7 +419,8 @@ def main(argv=None):
     p.add_argument("--alongside", type=int, default=2, help="runs sharing the machine at a time (for the record in meta.json)")
     p.add_argument("--diagnose", nargs="+", default=None, metavar="CKPT",
                    help="only: where each kept checkpoint's depth is limited (the objective, the depth net, the pose net, "
-                        "fitting); with --results, diagnosis.json there")
+                        "fitting) and where the held-out score comes from; with --results, diagnosis.json there (the entries of "
+                        "checkpoints not given again stay)")
     p.add_argument("--table", action="store_true", help="only the table and figure from the runs' scores")
     p.add_argument("--results", default=None, help="with --table: write curve.csv, table.md, the figure and meta.json here")
     a = p.parse_args(argv)
@@ -381,7 +436,11 @@ def main(argv=None):
             from epipolar_sfm.core import atomic_write_text
             Path(a.results).mkdir(parents=True, exist_ok=True)
             cmd = "python bench/time_to_accuracy.py --diagnose " + " ".join(a.diagnose) + f" --results {a.results}"
-            atomic_write_text(Path(a.results) / "diagnosis.json", json.dumps(dict(command=cmd, runs=out), indent=1) + "\n")
+            old = Path(a.results) / "diagnosis.json"          # the checkpoints diagnosed before keep their entries
+            old = json.loads(old.read_text()) if old.is_file() else dict(command="", runs={})
+            kept = {k: v for k, v in old["runs"].items() if k not in out}
+            if kept: cmd = old["command"] + " && " + cmd
+            atomic_write_text(Path(a.results) / "diagnosis.json", json.dumps(dict(command=cmd, runs={**kept, **out}), indent=1) + "\n")
         return out
     t0 = time.time()
     for name in a.rows:

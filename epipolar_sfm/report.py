@@ -125,10 +125,10 @@ def diagnosis_markdown(folder) -> str:
     training and the held-out world; the command that measured it."""
     d = json.loads((Path(folder) / "diagnosis.json").read_text())
     runs = d["runs"]
-    keys = list(next(iter(runs.values())))
+    keys = list(dict.fromkeys(k for r in runs.values() for k in r))    # every run's keys, in the order they come
     lines = ["| | " + " | ".join(runs) + " |", "|---|" + "---|" * len(runs)]
-    for k in keys:
-        lines.append(f"| {k} | " + " | ".join(f"{r[k]:.4f}" if k in r else "" for r in runs.values()) + " |")
+    for k in keys:                                          # a key's own pipes (|x_s^T E x_t|) escaped: one cell
+        lines.append(f"| {k.replace('|', chr(92) + '|')} | " + " | ".join(f"{r[k]:.4f}" if k in r else "" for r in runs.values()) + " |")
     return f"Measured: `{d['command']}`.\n\n" + "\n".join(lines) + "\n"
 
 
