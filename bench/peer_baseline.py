@@ -109,10 +109,26 @@ def val_dataset(root, size):
 
 
 @torch.no_grad()
+def scaled_images(depth_fn, val_ds, batch_size=8, batch_input: bool = False):
+    """The scoring protocol, one held-out image at a time: yields (true depth, predicted depth after per-image median
+    scaling, both float64 over the pixels with true depth; the unscaled prediction (1, H, W) tensor; the image's
+    `moving` mask over those pixels, or None). Images with fewer than 10 such pixels are left out. `depth_fn` as in
+    `evaluate`."""
+    from epipolar_sfm.data import collate_snippets
+    for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
+        D = torch.ones_like(b["gt_depth"]) if depth_fn is None else depth_fn(b if batch_input else b["tgt"]).float()
+        mvs = b["moving"] if "moving" in b else [None] * len(D)
+        for g, p, mv in zip(b["gt_depth"], D, mvs):
+            m = g > 1e-3
+            if m.sum() < 10: continue
+            gm, pm = g[m].double().numpy(), p[m].double().numpy()
+            yield gm, pm * np.median(gm) / np.median(pm), p, None if mv is None else mv[m].numpy()
+
+
+@torch.no_grad()
 def evaluate(depth_fn, val_ds, batch_size=8, batch_input: bool = False) -> dict:
     """Depth metrics of `depth_fn(tgt (B,3,H,W) in [0,1]) -> depth (B,1,H,W)` on `val_ds` (None: constant depth);
     with `batch_input`, `depth_fn` gets the whole batch (for depth nets that also see the source frames)."""
-    from epipolar_sfm.data import collate_snippets
     try:
         from epipolar_sfm.eval_depth import compute_depth_errors
     except ImportError:                                     # a local copy of the same formulas
@@ -122,15 +138,9 @@ def evaluate(depth_fn, val_ds, batch_size=8, batch_input: bool = False) -> dict:
                         rmse_log=np.sqrt(np.mean((np.log(gt) - np.log(pred)) ** 2)), a1=np.mean(t < 1.25),
                         a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3))
     rows, cvs, disps = [], [], []
-    for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
-        D = torch.ones_like(b["gt_depth"]) if depth_fn is None else depth_fn(b if batch_input else b["tgt"]).float()
-        for g, p in zip(b["gt_depth"], D):
-            m = g > 1e-3
-            if m.sum() < 10: continue
-            cvs.append(float(p.std() / p.mean())); disps.append(float((1 / p).mean()))
-            g, p = g[m].double().numpy(), p[m].double().numpy()
-            p = p * np.median(g) / np.median(p)
-            rows.append(compute_depth_errors(g, p))
+    for g, p, p_full, _ in scaled_images(depth_fn, val_ds, batch_size, batch_input):
+        cvs.append(float(p_full.std() / p_full.mean())); disps.append(float((1 / p_full).mean()))
+        rows.append(compute_depth_errors(g, p))
     out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
     out.update(n_images=len(rows), depth_cv=float(np.mean(cvs)), disp_mean=float(np.mean(disps)))
     return out

@@ -208,25 +208,18 @@ SUBSETS = (("moving-car pixels", lambda g, mv: mv), ("nearer than 10 m", lambda 
 def error_shares(depth_fn, val_ds, batch_size: int = 8) -> dict:
     """Where a held-out Abs Rel comes from: for each subset of the pixels with true depth (`SUBSETS`: the moving cars of
     the world's `moving` masks, and three depth ranges), its share of those pixels, its own Abs Rel, and its share of
-    the score. The score is `pb.evaluate`'s (per-image median scaling, the mean over an image's pixels, then over the
-    images), so a subset's share of it is the mean over images of its pixels' summed error over all the image's
-    pixels, divided by the score; the shares of the three ranges add up to 1. `depth_fn` gets the whole batch."""
-    from torch.utils.data import DataLoader
-    from epipolar_sfm.data import collate_snippets
+    the score. The pixels and their scaling are the score's own (`pb.scaled_images`: per-image median scaling; the
+    score is the mean over an image's pixels, then over the images), so a subset's share of it is the mean over images
+    of its pixels' summed error over all the image's pixels, divided by the score; the shares of the three ranges add
+    up to 1. `depth_fn` gets the whole batch."""
     per = {k: [] for k, _ in SUBSETS}; scores = []
-    for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
-        D = depth_fn(b).float()
-        mvs = b["moving"] if "moving" in b else torch.zeros_like(b["gt_depth"], dtype=torch.bool)
-        for g, p, mv in zip(b["gt_depth"], D, mvs):
-            g, p, mv = g[0].double().numpy(), p[0].double().numpy(), mv[0].numpy().astype(bool)
-            m = g > 1e-3
-            if m.sum() < 10: continue
-            p = p * np.median(g[m]) / np.median(p[m])
-            e = np.abs(g - p) / np.where(m, g, 1.0)
-            scores.append(e[m].mean())
-            for k, sel in SUBSETS:
-                s = m & sel(g, mv)
-                per[k].append((e[s].sum(), s.sum(), m.sum()))
+    for g, p, _, mv in pb.scaled_images(depth_fn, val_ds, batch_size, batch_input=True):
+        e = np.abs(g - p) / g
+        scores.append(e.mean())
+        mv = np.zeros(g.shape, bool) if mv is None else mv
+        for k, sel in SUBSETS:
+            s = sel(g, mv)
+            per[k].append((e[s].sum(), s.sum(), g.size))
     score, out = float(np.mean(scores)), {}
     for k, _ in SUBSETS:
         a = np.array(per[k], dtype=np.float64)
