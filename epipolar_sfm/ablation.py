@@ -95,6 +95,13 @@ PRESETS = {
     # about 7/10 of what the runs take from nothing
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1000, seeds=(0, 1, 2, 3, 4),
                                  study=("final warm-up 100", "first-order warm-up 100", "sfmlearner smooth 0.005")),
+    # the paper's configuration at a budget where every entry learns: the claims' primary pairs (entries that differ in
+    # one term of the method, no warm-up, no mask, the paper's losses and schedule) with 5 seeds and 600 steps, where
+    # `synthetic-cpu-claims`' 300 steps leave `final` at the constant's level; the plain `sfmlearner` (the paper's
+    # baseline as configured) beside its lowered smoothness
+    "synthetic-cpu-paper": Preset(lr=1e-3, steps=600, seeds=(0, 1, 2, 3, 4),
+                                  study=("final", "first-order", "no-epi", "single-view", "three-view", "sfmlearner",
+                                         "sfmlearner smooth 0.005")),
     # hard footage: every world (training, validation, held-out) slows to a standstill for a fifth of its frames and has
     # two cars that drive rigidly with the camera (`synthetic`); the own-frames recipe (final, warm-up 300), the same with
     # the still mask, the SfMLearner baseline and the constant depth, 3 seeds of 600 steps
