@@ -20,8 +20,11 @@ its last kept budget with the optimizer state and the sampler's position).
 
 Runs go to --runs/<row>-s<seed>/; `--table` reads every `scores.json` there (keeping the rows and invocations of runs
 no longer on disk from the `curve.csv` and `meta.json` already in --results) and writes `curve.csv` (row, seed,
-minutes, steps, metrics), `table.md` (mean Abs Rel per row and budget; our best row against the peer's code) and
-`time_to_accuracy.png` into --results, beside `meta.json` (kind "time-to-accuracy").
+minutes, steps, metrics), `table.md` (mean Abs Rel per row and budget; our row against the peer's code) and
+`time_to_accuracy.png` into --results, beside `meta.json` (kind "time-to-accuracy"). The table's last two lines are
+fixed before the runs: our row (`OUR_ROW`, the demo's configuration) against the peer's code, and against our
+`sfmlearner` at the same recipe (`SAME_RECIPE`: the same width, lr, schedule and warm-up), which is what the paper's
+terms add.
 """
 from __future__ import annotations
 
@@ -41,6 +44,7 @@ sys.path.insert(0, str(HERE.parent)); sys.path.insert(0, str(HERE))
 import peer_baseline as pb                                    # noqa: E402  the peer's step and the common evaluation
 
 BUDGETS = (2, 5, 10, 20, 40)
+from epipolar_sfm.cli import TTA_OURS as OUR_ROW, TTA_SAME_RECIPE as SAME_RECIPE   # noqa: E402  fixed before the runs
 WARMUP = ("reg_warmup_steps", 300)
 ROWS = {
     "peer": dict(kind="peer", label="SfmLearner-Pytorch code (width 1, lr 2e-4, smoothness 0.1)", lr=2e-4, smooth_weight=0.1),
@@ -352,17 +356,25 @@ def table(a):
     for k in order:
         sub = g[g.row == k].set_index("minutes")
         lines.append(f"| {ROWS[k]['label']} | " + " | ".join(cell(sub.loc[m]) if m in sub.index else "" for m in mins) + " |")
-    best, ratio = [], []
+    # our row is fixed before the runs: the demo's configuration (`final-w0.5`); beside it the same recipe with our
+    # `sfmlearner` (`sfmlearner-w0.5`): the difference of the two is what the paper's terms add at that recipe, and the
+    # ratio of our row to the peer's code is the rest (the recipe: width, lr, warm-up, the trainer)
+    ratio, terms = [], []
+    from epipolar_sfm.ablation import t_quantile
     for m in mins:
-        ours = g[(g.minutes == m) & g.row.isin([k for k in order if ROWS[k]["kind"] == "ours"])]
-        ours = ours[ours.n == ours.n.max()] if len(ours) else ours    # a mean over seeds is not beaten by one lucky seed
-        peer = g[(g.minutes == m) & (g.row == "peer")]
-        if len(ours) and len(peer):
-            b = ours.loc[ours.abs_rel.idxmin()]
-            best.append(f"{b.abs_rel:.3f} ({b.row})"); ratio.append(f"{b.abs_rel / float(peer.abs_rel.iloc[0]):.2f}x")
-        else: best.append(""); ratio.append("")
-    lines.append("| **our best row** (of those with the most seeds) | " + " | ".join(best) + " |")
-    lines.append("| **our best / the peer's code** | " + " | ".join(ratio) + " |")
+        at = lambda k: g[(g.minutes == m) & (g.row == k)]
+        ours, peer = at(OUR_ROW), at("peer")
+        ratio.append(f"{float(ours.abs_rel.iloc[0]) / float(peer.abs_rel.iloc[0]):.2f}x" if len(ours) and len(peer) else "")
+        ra = df[(df.minutes == m) & (df.row == OUR_ROW)].set_index("seed").abs_rel
+        rb = df[(df.minutes == m) & (df.row == SAME_RECIPE)].set_index("seed").abs_rel
+        d = np.array([ra[s_] - rb[s_] for s_ in sorted(set(ra.index) & set(rb.index))], float)
+        if len(d) > 1:
+            half = t_quantile(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+            terms.append(f"{d.mean():+.3f} [{d.mean() - half:+.3f}, {d.mean() + half:+.3f}] ({len(d)})")
+        else: terms.append(f"{d.mean():+.3f} (1)" if len(d) else "")
+    lines.append(f"| **ours (`{OUR_ROW}`, the demo's configuration, fixed before the runs) / the peer's code** | " + " | ".join(ratio) + " |")
+    lines.append(f"| **the paper's terms: `{OUR_ROW}` − `{SAME_RECIPE}`** (the same recipe; paired by seed, 95% t-interval, seeds) | "
+                 + " | ".join(terms) + " |")
     md = (f"Held-out Abs Rel (mean ± sd over seeds, their number in brackets · steps trained) after each budget of training "
           f"on one thread; the demo's world (208x64, batch 4); constant depth: {const:.3f}.\n\n" + "\n".join(lines) + "\n")
     print(md)
@@ -376,8 +388,11 @@ def table(a):
     colours = plt.cm.tab20(np.linspace(0, 1, 20))          # one colour a row for 20 rows, then again with other markers
     for i, k in enumerate(order):
         sub = g[g.row == k]
+        key = k in (OUR_ROW, SAME_RECIPE, "peer")          # the fixed comparison drawn bold, the explored rows faint
         ax.plot(sub.minutes, sub.abs_rel, ("o-" if i < 20 else "^-") if ROWS[k]["kind"] == "ours" else "s--", label=ROWS[k]["label"],
-                color="black" if k == "peer" else colours[(2 * i) % 20 + (2 * i) // 20])
+                color="black" if k == "peer" else "tab:red" if k == OUR_ROW else "tab:blue" if k == SAME_RECIPE
+                else colours[(2 * i) % 20 + (2 * i) // 20], lw=2.4 if key else 0.9, alpha=1.0 if key else 0.45,
+                zorder=3 if key else 2, ms=6 if key else 3)
         pts = df[df.row == k]
         ax.scatter(pts.minutes, pts.abs_rel, s=8, color=ax.lines[-1].get_color(), alpha=0.5)
     pm = g[g.row == "peer"]

@@ -28,14 +28,17 @@ from .core import atomic_path, atomic_write_text, folder_lock
 from .data import KittiOdometry, build_cache
 from .eval_depth import evaluate_depth, source_indices
 from .eval_pose import evaluate_pose
+from .moving import GEOMETRY_JSON, with_geometry_row
+from .nets import variant
 from .kitti import read_depth_png, read_frame
 from .synthetic import make_synthetic_dataset
 from .train import TrainConfig, load_checkpoint, predict_depth, read_checkpoint, read_log, refine_config
 
 # %% auto #0
-__all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'CLAIMS', 'Preset', 'Job', 'study_jobs', 'make_benchmark',
-           'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs', 'ablation_markdown',
-           'betainc_reg', 't_cdf', 't_quantile', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
+__all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'TERMS', 'CLAIMS', 'Preset', 'Job', 'study_jobs',
+           'make_benchmark', 'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs',
+           'ablation_markdown', 'betainc_reg', 't_cdf', 't_quantile', 'entry_config', 'config_diff', 'check_pair',
+           'study_entries', 'claim_pairs', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
            'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source', 'make_real_test',
            'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'panel_grid',
            'lidar_figure', 'machine_info', 'study_command', 'write_meta', 'preset_from_meta', 'study_tables',
@@ -396,44 +399,117 @@ def t_quantile(q: float, df: float) -> float:
         else: hi = mid
     return (lo + hi) / 2
 
-# (claim, A, B, what differs): "A beats B" holds when the whole t-interval of A - B (lower is better) is below 0
+# The paper's claims, each about one term of the method: (claim, term, A's variant, B's variant). "A beats B" holds
+# when the whole t-interval of A - B (lower is better) is below 0. A pair of a study's entries speaks to a claim when
+# their variants are the claim's and their full configurations differ in the claim's term alone (`claim_pairs`).
+TERMS = {
+    "the epipolar weight": ("loss.epipolar",),
+    "the smoothness order": ("loss.smoothness",),
+    "the depth net's views": ("net.n_views",),
+    "the method": ("net.*", "loss.*"),        # the variants as wholes: any field of the networks and the objective
+}
 CLAIMS = [
-    ("two views into the depth net beat one", "first-order", "single-view", "the depth net's input (both first-order)"),
-    ("the epipolar weight helps", "first-order", "no-epi", "the epipolar weight (both first-order, two views)"),
-    ("second-order smoothness beats first-order", "final", "first-order", "the smoothness order"),
-    ("ours beats SfMLearner", "final", "sfmlearner smooth 0.005", "the whole method"),
-    ("three views into the depth net beat two", "three-view", "final", "the depth net's input"),
-    # beyond the paper: does the reversal of the smoothness claim come from final's slow start?
-    ("second-order beats first-order, both warmed up", "final warm-up 100", "first-order warm-up 100",
-     "the smoothness order, with lambda_smooth and lambda_depth ramped up over the first 100 steps"),
-    ("ours, warmed up, beats SfMLearner", "final warm-up 100", "sfmlearner smooth 0.005",
-     "the whole method, ours with its regularisers ramped up over the first 100 steps"),
+    ("two views into the depth net beat one", "the depth net's views", "first-order", "single-view"),
+    ("the epipolar weight helps", "the epipolar weight", "first-order", "no-epi"),
+    ("second-order smoothness beats first-order", "the smoothness order", "final", "first-order"),
+    ("ours beats SfMLearner", "the method", "final", "sfmlearner"),
+    ("two views into the depth net beat three", "the depth net's views", "final", "three-view"),
 ]
 
+def entry_config(variant_name: str, loss=None, train=None) -> dict:
+    """The full configuration of a study entry, flat: `net.<field>` of the variant's `NetConfig`, `loss.<field>` of
+    its `LossConfig` with the entry's `loss` overrides (a dict, or the JSON text results.csv stores) and `train.<field>`
+    of what the study records of its training (`train`: e.g. {"steps": 600}; the rest is the study's preset, shared)."""
+    v = variant(variant_name)
+    over = json.loads(loss) if isinstance(loss, str) else dict(loss or {})
+    return {**{f"net.{k}": x for k, x in dataclasses.asdict(v.net).items()},
+            **{f"loss.{k}": x for k, x in dataclasses.asdict(v.loss.replace(**over)).items()},
+            **{f"train.{k}": x for k, x in (train or {}).items()}}
+
+def config_diff(a: dict, b: dict) -> dict:
+    "The fields where two flat configurations differ: {field: (a's value, b's value)}."
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+def check_pair(a: dict, b: dict, term: str) -> dict:
+    """The difference of two flat configurations (`entry_config`) that test `term` (a key of `TERMS`); a pair that is
+    the same, or that differs in anything beyond the term, is refused with the fields that differ."""
+    if term not in TERMS: raise ValueError(f"term: expected one of {sorted(TERMS)}, got {term!r}")
+    d = config_diff(a, b)
+    if not d: raise ValueError(f"the pair has the same configuration: it tests nothing about {term}")
+    fields = TERMS[term]
+    beyond = [k for k in d if not any(k == f or (f.endswith("*") and k.startswith(f[:-1])) for f in fields)]
+    if beyond: raise ValueError(f"the pair differs in {beyond} beyond {term} ({list(fields)}): not a test of {term} alone")
+    return d
+
+def _overrides(loss) -> dict:
+    return json.loads(loss) if isinstance(loss, str) else dict(loss or {})
+
+def _change_text(over: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(over.items()))
+
+def study_entries(rows) -> dict:
+    """{entry name: (variant, loss overrides, training)} of results.csv rows (training: the `steps` its runs trained,
+    where recorded); a row without `variant` (or `loss`) takes the entry's definition in `STUDY`."""
+    by_name = {n: (v, dict(l)) for n, v, l, _ in STUDY}
+    out = {}
+    for r in rows:
+        name = r["name"]
+        var = r.get("variant") if isinstance(r.get("variant"), str) else by_name.get(name, (None, {}))[0]
+        loss = r.get("loss") if isinstance(r.get("loss"), str) else json.dumps(by_name.get(name, (None, {}))[1])
+        train = {"steps": int(r["steps"])} if isinstance(r.get("steps"), (int, float)) and r["steps"] == r["steps"] else {}
+        if var is not None: out.setdefault(name, (var, _overrides(loss), train))
+    return out
+
+def claim_pairs(rows) -> list:
+    """Every pair of a study's entries (results.csv rows) that tests a claim of `CLAIMS`: A's and B's variants are the
+    claim's and their configurations differ in its term alone (`check_pair`). One dict per pair: claim, term, A, B,
+    `differs` (the fields and values, from the configurations), `changes` (what either entry changes beyond the paper:
+    its loss overrides; '' for the paper's configuration) and `primary` (neither changes anything)."""
+    ents, out = study_entries(rows), []
+    for claim, term, va, vb in CLAIMS:
+        for a, (a_var, a_over, a_tr) in ents.items():
+            if a_var != va: continue
+            for b, (b_var, b_over, b_tr) in ents.items():
+                if b_var != vb: continue
+                try: d = check_pair(entry_config(a_var, a_over, a_tr), entry_config(b_var, b_over, b_tr), term)
+                except ValueError: continue
+                if a_over == b_over: changes = f"both: {_change_text(a_over)}" if a_over else ""
+                else: changes = "; ".join(f"{w}: {_change_text(o)}" for w, o in (("A", a_over), ("B", b_over)) if o)
+                differs = ("; ".join(f"{k.split('.', 1)[1]} {x} against {y}" for k, (x, y) in d.items())
+                           if not any(f.endswith("*") for f in TERMS[term]) else f"the variants {a_var} and {b_var}: {', '.join(k.split('.', 1)[1] for k in d)}")
+                out.append(dict(claim=claim, term=term, A=a, B=b, differs=differs, changes=changes, primary=not a_over and not b_over))
+    return out
+
 def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: float = 0.95, skip_empty: bool = False) -> "pd.DataFrame":
-    """Per claim of `claims` (default `CLAIMS`): the seeds both entries have, the paired differences A - B of `measure`
-    (lower is better), their mean, std (ddof 1), the `level` t-interval and the verdict (holds / reversed /
-    undecided), and the paper's difference where Table 3 has both rows. `rows`: results.csv rows (name, seed, measure).
-    `skip_empty`: leave out the claims whose two entries share no seed (a study that trained only some entries)."""
+    """Per pair of `claims` (default: every pair of `claim_pairs(rows)`, its claim named with its changes beyond the
+    paper; or (claim, A, B, what differs) tuples): the seeds both entries have, the paired differences A - B of
+    `measure` (lower is better), their mean, std (ddof 1), the `level` t-interval and the verdict (holds / reversed /
+    undecided), and the paper's difference where Table 3 has both variants. `rows`: results.csv rows (name, seed,
+    measure, variant, loss). `skip_empty`: leave out the pairs that share no seed."""
     import pandas as pd
     df = pd.DataFrame(rows)
     out = []
-    for claim, a, b, what in (CLAIMS if claims is None else claims):
+    ents = study_entries(rows) if len(df) else {}
+    pairs = (claim_pairs(rows) if claims is None else
+             [dict(claim=c, A=a, B=b, differs=w, changes="", primary=None, term=None) for c, a, b, w in claims])
+    for pr in pairs:
+        claim, a, b, what = pr["claim"] + (f" ({pr['changes']})" if pr["changes"] else ""), pr["A"], pr["B"], pr["differs"]
         A = df[df.name == a].set_index("seed")[measure] if measure in df else pd.Series(dtype=float)
         B = df[df.name == b].set_index("seed")[measure] if measure in df else pd.Series(dtype=float)
         seeds = sorted(set(A.dropna().index) & set(B.dropna().index))
         d = np.array([float(A[s]) - float(B[s]) for s in seeds])
-        r = dict(claim=claim, A=a, B=b, differs=what, measure=measure, pairs=len(seeds), seeds=" ".join(map(str, seeds)),
+        r = dict(claim=claim, A=a, B=b, differs=what, term=pr["term"], changes=pr["changes"], primary=pr["primary"], measure=measure, pairs=len(seeds), seeds=" ".join(map(str, seeds)),
                  diffs=" ".join(f"{x:+.4f}" for x in d), mean=float(d.mean()) if len(d) else float("nan"),
                  std=float(d.std(ddof=1)) if len(d) > 1 else float("nan"), lo=float("nan"), hi=float("nan"))
         if len(d) > 1:
             half = t_quantile(0.5 + level / 2, len(d) - 1) * r["std"] / math.sqrt(len(d))
             r["lo"], r["hi"] = r["mean"] - half, r["mean"] + half
         r["verdict"] = ("holds" if r["hi"] < 0 else "reversed" if r["lo"] > 0 else "undecided") if len(d) > 1 else "undecided"
-        pa, pb = PAPER_TABLE3.get(a), PAPER_TABLE3.get("sfmlearner" if b.startswith("sfmlearner") else b)
+        va, vb = (ents.get(n, (n,))[0] for n in (a, b))     # the paper's rows are its variants
+        pa, pb = PAPER_TABLE3.get(va), PAPER_TABLE3.get(vb)
         r["paper_diff"] = pa[0] - pb[0] if (pa and pb and measure == "depth_abs_rel") else float("nan")
         if len(d) or not skip_empty: out.append(r)
-    return pd.DataFrame(out, columns=None if out else ["claim", "A", "B", "differs", "measure", "pairs", "seeds", "diffs", "mean", "std",
+    return pd.DataFrame(out, columns=None if out else ["claim", "A", "B", "differs", "term", "changes", "primary", "measure", "pairs", "seeds", "diffs", "mean", "std",
                                                        "lo", "hi", "verdict", "paper_diff"])
 
 def claims_markdown(claims, note: str = "") -> str:
@@ -905,13 +981,15 @@ def study_tables(folder) -> dict:
     p, command = preset_from_meta(meta.get("preset") or {}), meta.get("command") or _OWN_PRESET
     df = pd.read_csv(folder / "results.csv")
     rows = df.to_dict("records")
+    # what geometry alone gives, beside the constant, where `bench/geometry_baseline.py` measured the study's frames
+    geo = (lambda md: with_geometry_row(md, folder)) if (folder / GEOMETRY_JSON).is_file() else (lambda md: md)
     if p.frames is not None:
         pose = json.loads((folder / "pose.json").read_text()) if (folder / "pose.json").is_file() else None
         refined = any("refined on the test frames" in str(n) for n in df.name)
-        return {"real_table.md": real_markdown(summarize_runs(rows, extra=("train_minutes", "epi_share")), pose, command,
-                                               _real_budget(p, Path(p.frames).name), p.refine_steps if refined else None)}
+        return {"real_table.md": geo(real_markdown(summarize_runs(rows, extra=("train_minutes", "epi_share")), pose, command,
+                                               _real_budget(p, Path(p.frames).name), p.refine_steps if refined else None))}
     budget = _synthetic_budget(p, int(meta.get("world_seed", 0)))
-    out = {"ablation_table.md": ablation_markdown(summarize_runs(rows), "synthetic-cpu", command, budget)}
+    out = {"ablation_table.md": geo(ablation_markdown(summarize_runs(rows), "synthetic-cpu", command, budget))}
     if (folder / "curves.csv").is_file() or (folder / "claims.md").is_file():
         cf = pd.read_csv(folder / "curves.csv") if (folder / "curves.csv").is_file() else None
         out["claims.md"] = claims_markdown(paired_claims(rows, skip_empty=True), _claims_note(budget, cf))

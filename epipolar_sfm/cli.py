@@ -17,8 +17,9 @@ import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'error_line', 'main', 'geometry_selfcheck',
-           'demo_steps_store', 'demo_steps', 'demo_table_markdown', 'time_to_accuracy_line', 'run_demo', 'cli_demo']
+__all__ = ['COMMANDS', 'DEBUG_ENV', 'INTERRUPTED', 'DEMO_PRESET', 'DEMO_WARMUP', 'TTA_OURS', 'TTA_SAME_RECIPE', 'error_line',
+           'main', 'geometry_selfcheck', 'demo_steps_store', 'demo_steps', 'demo_table_markdown',
+           'time_to_accuracy_line', 'run_demo', 'cli_demo']
 
 # %% ../nbs/10_cli.ipynb #6b256b0f
 COMMANDS = {
@@ -40,19 +41,15 @@ COMMANDS = {
 }
 
 def _resolve(name: str):
-    "The function behind subcommand `name`, or None if its stage is not built yet."
+    "The function behind subcommand `name`, its module imported on first use (ModuleNotFoundError: a dependency is missing)."
     mod, fn, _ = COMMANDS[name]
-    try: m = importlib.import_module(mod)
-    except ModuleNotFoundError as e:
-        if e.name == mod: return None            # the stage's module does not exist yet
-        raise                                    # a dependency is missing: say so loudly
-    return getattr(m, fn, None)
+    return getattr(importlib.import_module(mod), fn)
 
 def _usage() -> str:
     lines = ["usage: epipolar-sfm COMMAND [options]   (epipolar-sfm COMMAND --help for its options; --debug: tracebacks)",
              "", "commands:"]
     for name, (_, _, what) in COMMANDS.items():
-        try: state = "" if _resolve(name) else "   [not built yet]"
+        try: _resolve(name); state = ""
         except Exception as e: state = f"   [cannot be imported: {type(e).__name__}: {e}]"
         lines.append(f"  {name:<11} {what}{state}")
     return "\n".join(lines)
@@ -140,8 +137,6 @@ def main(argv: list[str] | None = None) -> int:
                 if (e.name or "").split(".")[0] == "epipolar_sfm": raise
                 if debug: traceback.print_exc()
                 say(error_line(e)); return 1
-            if fn is None:
-                say(f"this stage is not built yet (module {COMMANDS[name][0]} is missing)."); return 2
             return int(fn(rest) or 0)
         except KeyboardInterrupt:
             if debug: traceback.print_exc()
@@ -253,6 +248,9 @@ def _time_steps(variant: str, preset, n: int = 4) -> float:
 DEMO_PRESET = dict(size=(64, 208), train_sequences=2, train_frames=60, test_sequences=1, test_frames=30,
                    width=0.5, lr=1e-3, batch_size=4, parallel=2, threads=1, val_max=8, seeds=(0,))
 DEMO_WARMUP = 300   # steps over which the demo ramps up the regularisers of both methods (see `losses`)
+# `bench/time_to_accuracy.py`'s rows for the demo's two methods, fixed before its runs: `final` and our `sfmlearner` at
+# the demo's recipe (width 0.5, lr 1e-3, the warm-up); their difference is what the paper's terms add at that recipe
+TTA_OURS, TTA_SAME_RECIPE = "final-w0.5", "sfmlearner-w0.5"
 
 def demo_steps_store() -> Path:
     "Where the demo keeps the step counts it timed: `$EPIPOLAR_SFM_CACHE/demo_steps.json`, else `~/.cache/epipolar_sfm/`."
@@ -301,11 +299,11 @@ def demo_table_markdown(rows: list, size, steps: int, batch_size: int, width: fl
             + markdown_table(rows) + "\n")
 
 def time_to_accuracy_line(folder, minutes: float = 10) -> str:
-    """One line: SfmLearner-Pytorch's own code (row `peer`) and our best row of `bench/time_to_accuracy.py` after
-    `minutes` of training on the demo's world (the nearest budget measured; ours: the best mean of the rows with the
-    most seeds there), from the bench's `curve.csv` in `folder`
-    (mean ± sd over seeds) and the CPU of its `meta.json`. The peer's code lives beside a checkout, not in the package,
-    so the demo shows the bench's committed numbers beside its own."""
+    """One line: SfmLearner-Pytorch's own code (row `peer`) and the demo's two methods at the demo's recipe (rows
+    `TTA_OURS` and `TTA_SAME_RECIPE`, fixed before the runs) of `bench/time_to_accuracy.py` after `minutes` of training
+    on the demo's world (the nearest budget measured), from the bench's `curve.csv` in `folder` (mean ± sd over seeds)
+    and the CPU of its `meta.json`. The peer's code lives beside a checkout, not in the package, so the demo shows the
+    bench's committed numbers beside its own."""
     import pandas as pd
     folder = Path(folder)
     if not (folder / "curve.csv").is_file():
@@ -316,11 +314,10 @@ def time_to_accuracy_line(folder, minutes: float = 10) -> str:
     at = cv[cv.minutes == m]
     g = at.groupby("row").abs_rel.agg(["mean", "std", "count"])
     show = lambda r: f"{g.loc[r, 'mean']:.3f}" + (f" ± {g.loc[r, 'std']:.3f} ({g.loc[r, 'count']} seeds)" if g.loc[r, "count"] > 1 else " (1 seed)")
-    ours = g[g.index.isin(at[at.kind == "ours"].row)]
-    ours = ours[ours["count"] == ours["count"].max()] if len(ours) else ours   # the best mean of the rows with the most seeds
     parts = []
     if "peer" in g.index: parts.append(f"SfmLearner-Pytorch's own code (width 1, lr 2e-4) {show('peer')}")
-    if len(ours): parts.append(f"our best row, `{ours['mean'].idxmin()}`, {show(ours['mean'].idxmin())}")
+    for row, what in ((TTA_OURS, "our `final`"), (TTA_SAME_RECIPE, "our `sfmlearner`")):
+        if row in g.index: parts.append(f"{what} at the demo's recipe (`{row}`) {show(row)}")
     cpu = ""
     if (folder / "meta.json").is_file():
         cpus = sorted({i.get("cpu") or "?" for i in json.loads((folder / "meta.json").read_text()).get("invocations", [])})
@@ -333,9 +330,9 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
              retime: bool = False, store=None) -> dict:
     """The method end to end on built-in data: a synthetic training world and a held-out one, their five-point caches,
     `final` and `sfmlearner` trained for the same budget, both evaluated on the held-out world beside a constant-depth
-    prediction; writes `depth_table.md` / `.csv` and `depth_maps.png` under `out`, and with `results` copies them and
-    `demo.json` there beside a `meta.json` (the preset, the seed, the command and this invocation's date, commit, CPU,
-    threads and seconds; `ablation.write_meta`). Returns the numbers."""
+    prediction and geometry alone (`moving.geometry_scores`); writes `depth_table.md` / `.csv` and `depth_maps.png`
+    under `out`, and with `results` copies them and `demo.json` there beside a `meta.json` (the preset, the seed, the
+    command and this invocation's date, commit, CPU, threads and seconds; `ablation.write_meta`). Returns the numbers."""
     import dataclasses as dc
     from epipolar_sfm.ablation import Preset, make_benchmark, make_validation_world, job_config, Job, run_jobs, depth_figure
     from epipolar_sfm.train import TrainConfig, resolve_precision
@@ -375,12 +372,11 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     # validation (log.csv, best.pt) on a world of its own, never the held-out world the table reports
     val_root = make_validation_world(out / "data", p, seed, workers=workers, progress=verbose)
     # both with lambda_smooth and lambda_depth ramped up over the first half of the run, at most DEMO_WARMUP steps
-    # (`LossConfig.reg_warmup_steps`): measured on this demo's data, 300 steps of it take `final` from 0.331 to 0.269
-    # held-out in the same 550 steps (README, The demo)
+    # (`LossConfig.reg_warmup_steps`, beyond the paper; its measured effect: `paper.DEVIATIONS`)
     wu = ("reg_warmup_steps", min(DEMO_WARMUP, steps // 2))
     cfgs = [job_config(Job("final", "final", (wu,), seed), p, train_root, val_root, out / "runs"),
             job_config(Job("sfmlearner", "sfmlearner", (("lambda_smooth", 0.005), wu), seed), p, train_root, val_root, out / "runs")]
-    say(f"3. training 'final' (the paper) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
+    say(f"3. training 'final' (the paper's variant) and 'sfmlearner' (the baseline) side by side, {steps} steps each "
         f"(batch {p.batch_size}, width {p.width}, lr {p.lr:g}{' to 0 (cosine)' if p.schedule == 'cosine' else ''}, "
         f"{resolve_precision(TrainConfig(precision=p.precision), torch.device('cpu'))} on CPU, the regularisers ramped up over "
         f"the first {wu[1]} steps); logs in {out / 'runs'}")
@@ -402,6 +398,13 @@ def run_demo(out="runs/demo", minutes: float = 10.0, quick: bool = False, seed: 
     const = evals["final"]["constant"]
     mvc = evals["final"]["subsets"].get("moving", {}).get("constant", {}).get("abs_rel")
     rows.append(dict(method="constant depth", **{k: round(v, 4) for k, v in const.items()}, abs_rel_moving=None if mvc is None else round(mvc, 4)))
+    # what the geometry gives alone, on the same frames and protocol: five-point pose + DIS flow, triangulated (`moving`)
+    from epipolar_sfm.moving import GEOMETRY_ROW, geometry_scores
+    say("   and geometry alone on the same frames: each frame's five-point poses and DIS flow to its neighbours, triangulated")
+    geo = geometry_scores(test_root, size=p.size)
+    mvg = geo["subsets"].get("moving", {}).get("model", {}).get("abs_rel")
+    rows.append(dict(method=GEOMETRY_ROW, **{k: round(v, 4) for k, v in geo["model"].items()}, abs_rel_moving=None if mvg is None else round(mvg, 4)))
+    res["geometry"] = dict(valid=round(geo["geometry"]["valid"], 4), n_pairs=geo["geometry"]["n_pairs"], no_pose=geo["geometry"]["no_pose"])
     import pandas as pd
     df = pd.DataFrame(rows)
     with atomic_path(out / "depth_table.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)

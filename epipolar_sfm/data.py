@@ -10,6 +10,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import time
 import importlib.resources
 import shutil
 import sys
@@ -33,15 +34,16 @@ from .kitti import (_decode, image_header_size, image_size, load_velodyne, make_
 
 # %% auto #0
 __all__ = ['IMAGE_SUFFIXES', 'SPLIT_FILES', 'DEPTH_DIR', 'FRAME_DIR_NAMES', 'S3', 'S4', 'MOTION_VERSION', 'STORE_VERSION',
-           'FIVEPOINT_MAX_WIDTH', 'FOOTAGE_VERSION', 'READERS', 'FAIL_REMEDY', 'Sequence', 'list_frames', 'frames_size',
-           'KittiOdometry', 'split_lines', 'raw_training_frames', 'KittiRaw', 'make_raw_tree', 'SfMLearnerFolder',
-           'intrinsics_matrix', 'read_K_file', 'write_K_file', 'read_gt_depth', 'match_depth_files', 'depth_folder',
-           'FrameFolder', 'flip_K', 'flip_E', 'flip_T', 'augment_snippet', 'color_jitter', 'frame_motion',
-           'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan', 'store_plan', 'plan_snippets', 'store_size',
-           'resize_frame_to', 'frame_store_dir', 'write_frame_store', 'open_frame_store', 'snippet_offsets',
-           'depth_partner', 'cache_candidates', 'SnippetDataset', 'collate_snippets', 'fivepoint_size', 'snippet_plan',
-           'build_cache', 'footage_stats', 'store_footage', 'stored_footage', 'dataset_footage', 'export_eigen_gt',
-           'detect_layout', 'open_dataset', 'write_resized', 'cli_prepare']
+           'FIVEPOINT_MAX_WIDTH', 'FOOTAGE_VERSION', 'READERS', 'FAIL_REMEDY', 'PREPARE_RATE', 'Sequence',
+           'list_frames', 'frames_size', 'KittiOdometry', 'split_lines', 'raw_training_frames', 'KittiRaw',
+           'make_raw_tree', 'SfMLearnerFolder', 'intrinsics_matrix', 'read_K_file', 'write_K_file', 'read_gt_depth',
+           'match_depth_files', 'depth_folder', 'FrameFolder', 'flip_K', 'flip_E', 'flip_T', 'augment_snippet',
+           'color_jitter', 'frame_motion', 'motion_path', 'sequence_motion', 'MotionPlan', 'stored_plan', 'store_plan',
+           'plan_snippets', 'store_size', 'resize_frame_to', 'frame_store_dir', 'write_frame_store', 'open_frame_store',
+           'snippet_offsets', 'depth_partner', 'cache_candidates', 'SnippetDataset', 'collate_snippets',
+           'fivepoint_size', 'snippet_plan', 'build_cache', 'footage_stats', 'store_footage', 'stored_footage',
+           'dataset_footage', 'export_eigen_gt', 'detect_layout', 'open_dataset', 'write_resized', 'prepare_estimate',
+           'estimate_line', 'cli_prepare']
 
 # %% ../nbs/06_data.ipynb #5ede1147
 @dataclass
@@ -154,7 +156,7 @@ def raw_training_frames(split: str = "eigen_zhou_train") -> dict:
 # %% ../nbs/06_data.ipynb #9446ae27
 class KittiRaw:
     "KITTI raw layout reader: `.sequences` is a list of `Sequence` (one per drive and camera)."
-    def __init__(self, root, drives=None, cameras=("image_02",)):
+    def __init__(self, root, drives=None, cameras=("image_02", "image_03")):   # the split names both (l, r)
         self.root = Path(root)
         dates = sorted(p for p in self.root.glob("20[0-9][0-9]_[0-9][0-9]_[0-9][0-9]") if p.is_dir())
         if not dates:
@@ -1026,6 +1028,51 @@ def _fivepoint_choice(values):
     except ValueError: pass
     raise ValueError(f"--fivepoint-size: expected auto, full, train or H W (pixels), got {' '.join(values)}")
 
+PREPARE_RATE = dict(pair_core_s=0.063, frame_s=0.095, store_bytes_per_pixel=2.0, pair_bytes=310)
+# what `prepare_estimate` assumes, measured on a 2-core AMD EPYC: `pair_core_s`, CPU seconds per five-point pair at
+# 832x251 (`bench/prepare.py`: 31.6 pairs/s on the 2 idle cores), in proportion to the pixels at another size;
+# `frame_s`, CPU seconds per frame of the work done in this process, one core whatever the workers (the motion 0.045,
+# the resized frame 0.039, the footage 0.011); `store_bytes_per_pixel` of a resized frame (PNG, compression 1: 417 KB
+# at 832x256) and `pair_bytes`, the cache per pair: `bench/kitti_size.py` on KITTI-360 frames at KITTI raw's size.
+
+def prepare_estimate(seqs, choice="auto", size=(128, 416), workers=None, store: bool = True) -> dict:
+    """What `prepare` is about to do for `seqs`, before it does it: `pairs` (two five-point pairs per complete snippet
+    at stride 1: an upper bound, the motion plan takes fewer), `frames` and `sequences` (those without their five-point
+    cache: an earlier run built the others), `seconds` on this machine at `PREPARE_RATE` with `workers` processes
+    (None: one per core; 0: this process) and `bytes` written (the caches, the resized frames when `store`)."""
+    from epipolar_sfm.fivepoint import _default_workers
+    n_proc = max(1, _default_workers() if workers is None else int(workers))
+    sh, sw = store_size(size)
+    out = dict(pairs=0, frames=0, sequences=0, seconds=0.0, bytes=0.0, workers=n_proc)
+    for s in seqs:
+        fsize = fivepoint_size(s.size, choice, size)
+        if s.cache_path(fsize).is_file(): continue
+        h, w = fsize or s.size
+        pairs = 2 * max(len(s) - 2, 0)
+        out["pairs"] += pairs; out["frames"] += len(s); out["sequences"] += 1
+        out["seconds"] += pairs * PREPARE_RATE["pair_core_s"] * h * w / (251 * 832) / n_proc + len(s) * PREPARE_RATE["frame_s"]
+        out["bytes"] += pairs * PREPARE_RATE["pair_bytes"] + (len(s) * sh * sw * PREPARE_RATE["store_bytes_per_pixel"] if store else 0)
+    return out
+
+def _duration(s: float) -> str: return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min" if s >= 60 else f"{s:.0f} s"
+
+def estimate_line(e: dict) -> str:
+    "The line `prepare` prints before any work: `prepare_estimate`'s forecast `e` in words."
+    if not e["sequences"]: return "estimate: nothing to compute (every sequence has its five-point cache)"
+    return (f"estimate: about {e['pairs']:,} pairs to compute ({e['sequences']} sequences, {e['frames']:,} frames), about "
+            f"{_duration(e['seconds'])} on this machine ({e['workers']} processes), about {e['bytes'] / 1e9:.1f} GB written "
+            "(at the rates of data.PREPARE_RATE, measured on a 2-core AMD EPYC; measured again after the first sequence)")
+
+def _revised_line(seq, rest, seconds: float, choice, size, workers, store: bool) -> str:
+    "The estimate for the sequences `rest` at the rate `seq` just took (`seconds`, the bytes of its resized frames)."
+    e = prepare_estimate(rest, choice, size, workers, store)
+    per_frame = seconds / max(len(seq), 1)
+    d = frame_store_dir(seq, size)
+    stored = sum(f.stat().st_size for f in d.glob("*.png")) / max(len(seq), 1) if store and d.is_dir() else 0.0
+    gb = (e["frames"] * stored + e["pairs"] * PREPARE_RATE["pair_bytes"]) / 1e9
+    return (f"estimate after {seq.name} ({len(seq):,} frames in {_duration(seconds)}): about {_duration(per_frame * e['frames'])} "
+            f"and {gb:.1f} GB for the {e['sequences']} sequences left ({e['frames']:,} frames), at this machine's rate now")
+
 def cli_prepare(argv: list[str] | None = None) -> int:
     "Prepare a dataset for training: the measured motion, the snippets' sources, the five-point cache and the resized frames of every sequence."
     p = argparse.ArgumentParser(prog="epipolar-sfm prepare", description=cli_prepare.__doc__,
@@ -1079,10 +1126,12 @@ def cli_prepare(argv: list[str] | None = None) -> int:
     if isinstance(ds, KittiRaw) and a.split != "all":
         keep = ds.targets(a.split)
         seqs = [s for i, s in enumerate(seqs) if i in keep]
-        print(f"{len(seqs)} of {len(ds.sequences)} drives have targets in split {a.split}")
+        print(f"{len(seqs)} of {len(ds.sequences)} sequences (drive and camera) have targets in split {a.split}")
+    print(estimate_line(prepare_estimate(seqs, choice, size, a.workers, store=not a.no_frame_store)), flush=True)
     if a.resized_out: make_dir(a.resized_out, "output folder (--resized-out)")
-    failed, total = [], Counter()
-    for seq in seqs:
+    failed, total, revised = [], Counter(), False
+    for k, seq in enumerate(seqs):
+        t_seq = time.perf_counter()
         try:
             if a.resized_out: seq = write_resized(seq, a.resized_out, size, progress=not a.no_progress)
             fsize = fivepoint_size(seq.size, choice, size)
@@ -1104,6 +1153,10 @@ def cli_prepare(argv: list[str] | None = None) -> int:
             w = _failure_warning(c, seq)
             if w: print(w, file=sys.stderr)
             if not a.no_frame_store: write_frame_store(seq, size, progress=not a.no_progress)
+            if not revised and c.stats.get("n_computed") and k + 1 < len(seqs):   # the rate of this machine, now
+                revised = True
+                print(_revised_line(seq, seqs[k + 1:], time.perf_counter() - t_seq, choice, size, a.workers,
+                                    not a.no_frame_store), flush=True)
         except ValueError as e:                 # bad data in one sequence never ends a long run
             failed.append(seq.name); print(f"epipolar-sfm prepare: {seq.name}: {e}", file=sys.stderr)
         except (OSError, KeyboardInterrupt):    # a full disk, Ctrl-C: stop (finished work is kept)

@@ -9,8 +9,10 @@ import cv2
 import numpy as np
 
 # %% auto #0
-__all__ = ['FOLLOWERS_ON', 'MOVING_ON', 'STILL_THRESHOLD', 'dense_flow', 'gray', 'textured', 'flow_geometry', 'classify_flow',
-           'moving_mask', 'footage_line', 'choose_loss']
+__all__ = ['FOLLOWERS_ON', 'MOVING_ON', 'STILL_THRESHOLD', 'MIN_COMMON', 'GEOMETRY_ROW', 'GEOMETRY_JSON', 'GEOMETRY_COLUMNS',
+           'dense_flow', 'gray', 'textured', 'flow_geometry', 'classify_flow', 'moving_mask', 'footage_line',
+           'choose_loss', 'triangulate_flow', 'fill_inverse_depth', 'depth_from_flows', 'triangulated_depth',
+           'GeometryDepth', 'geometry_scores', 'read_geometry', 'geometry_markdown_row', 'with_geometry_row']
 
 # %% ../nbs/16_moving.ipynb #76588fe3
 def dense_flow(a: np.ndarray, b: np.ndarray, preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM) -> tuple:
@@ -140,3 +142,292 @@ def choose_loss(stats: dict | None) -> tuple:
                     "leaves them out of the photometric terms")
     return {}, (f"nothing switched on (followers {100 * f:.2f}% < {100 * FOLLOWERS_ON:.1f}%, moving {100 * m:.1f}% < "
                 f"{100 * MOVING_ON:.0f}% of the textured pixels)")
+
+# %% ../nbs/16_moving.ipynb #7a8eeff9
+def _skew(t) -> np.ndarray:
+    "[t]x, float64 (3, 3)."
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]], np.float64)
+
+def _check_pose(pose, name: str) -> tuple:
+    "(R (3, 3), t (3,)) float64 from a pair `(R, t)` or a (4, 4) / (3, 4) matrix [R | t]; ValueError naming `name`."
+    try:
+        if isinstance(pose, (tuple, list)) and len(pose) == 2: R, t = (np.asarray(x, np.float64) for x in pose)
+        else:
+            P = np.asarray(pose, np.float64)
+            if P.shape not in ((4, 4), (3, 4)): raise ValueError(f"shape {P.shape}")
+            R, t = P[:3, :3], P[:3, 3]
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: expected (R, t) or a (4, 4) / (3, 4) matrix [R | t], got {type(pose).__name__}"
+                         + (f" of {e}" if str(e).startswith("shape") else "")) from None
+    if R.shape != (3, 3) or t.shape != (3,):
+        raise ValueError(f"{name}: expected R (3, 3) and t (3,), got {R.shape} and {t.shape}")
+    if not (np.isfinite(R).all() and np.isfinite(t).all()): raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return R, t
+
+def _check_flow(flow, name: str = "flow", hw=None) -> np.ndarray:
+    "`flow` if it is a finite (H, W, 2) array (of size `hw` when given); ValueError naming `name` otherwise."
+    if not (isinstance(flow, np.ndarray) and flow.ndim == 3 and flow.shape[2] == 2 and min(flow.shape[:2]) >= 2):
+        raise ValueError(f"{name}: expected an array (H, W, 2), got {type(flow).__name__} {getattr(flow, 'shape', '')}")
+    if hw is not None and flow.shape[:2] != tuple(hw):
+        raise ValueError(f"{name}: expected the size of the first flow {tuple(hw)}, got {flow.shape[:2]}")
+    if not np.isfinite(flow).all(): raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return flow
+
+def triangulate_flow(flow: np.ndarray, K, R, t, reliable=None, min_parallax: float = 0.5, tau_s: float = 2.0) -> dict:
+    """Depth of every target pixel from its flow `(H, W, 2)` to one source with the pose `T_{t->s} = [R | t]`
+    (`X_s = R X_t + t`; one camera `K` (3, 3) in pixels of the flow's size). Returns float64 `(H, W)` arrays `rho`
+    (inverse depth in the units of `t`: `|t| / Z` for a unit-norm five-point `t`, `1 / Z` metres for the true one),
+    `gain` (pixels of source position per unit of `rho`), `parallax` (`rho * gain`, pixels), `sampson` (pixels), and
+    the boolean `valid`: `reliable` (default: all), Sampson distance below `tau_s`, in front of both cameras, and a
+    parallax of at least `min_parallax` pixels."""
+    from epipolar_sfm.fivepoint import _check_K
+    K = _check_K(K)
+    flow = _check_flow(flow)
+    R, t = _check_pose((R, t), "R, t")
+    H, W = flow.shape[:2]
+    if reliable is not None and np.shape(reliable) != (H, W):
+        raise ValueError(f"reliable: expected a mask of the flow's size {(H, W)}, got {np.shape(reliable)}")
+    g = flow_geometry(flow, K, _skew(t) @ R, R, t)
+    a, b = g["a"], g["b"]
+    us, vs = g["u"] + flow[..., 0], g["v"] + flow[..., 1]
+    rho = g["rho"]
+    den = a[2] + rho * b[2]                                   # Z_s / Z: the point's depth in the source over its depth here
+    gain = np.hypot(us * b[2] - b[0], vs * b[2] - b[1]) / np.maximum(np.abs(den), 1e-12)
+    parallax = rho * gain
+    valid = (rho > 0) & (den > 0) & (parallax >= min_parallax) & (g["sampson"] < tau_s)
+    if reliable is not None: valid &= np.asarray(reliable, bool)
+    return dict(rho=rho, gain=gain, parallax=parallax, sampson=g["sampson"], valid=valid)
+
+# %% ../nbs/16_moving.ipynb #6a12f6bc
+MIN_COMMON = 50          # pixels valid in both pairs that the ratio of their baselines is taken over
+
+def fill_inverse_depth(rho: np.ndarray, valid: np.ndarray, sigmas=(1, 2, 4, 8, 16, 32, 64)) -> np.ndarray:
+    """`rho` `(H, W)` float64 with each pixel outside `valid` replaced by the Gaussian-weighted mean of `rho` over the
+    valid pixels (normalised convolution) at the smallest of `sigmas` (pixels) where their weight reaches 1e-3;
+    pixels that none reaches take the median of the valid ones (all 1 when none is valid)."""
+    valid = np.asarray(valid, bool)
+    if np.shape(rho) != valid.shape: raise ValueError(f"valid: expected the shape of rho {np.shape(rho)}, got {valid.shape}")
+    if not valid.any(): return np.ones(valid.shape)
+    out = np.where(valid, rho, np.nan).astype(np.float64)
+    num, w = np.where(valid, rho, 0.0).astype(np.float64), valid.astype(np.float64)
+    for s in sigmas:
+        hole = np.isnan(out)
+        if not hole.any(): break
+        n_ = cv2.GaussianBlur(num, (0, 0), s, borderType=cv2.BORDER_REPLICATE)
+        w_ = cv2.GaussianBlur(w, (0, 0), s, borderType=cv2.BORDER_REPLICATE)
+        ok = hole & (w_ >= 1e-3)
+        out[ok] = n_[ok] / w_[ok]
+    out[np.isnan(out)] = float(np.median(np.asarray(rho)[valid]))
+    return out
+
+def depth_from_flows(flows, K, poses, reliable=None, min_parallax: float = 0.5, tau_s: float = 2.0,
+                     fill: str = "smooth") -> dict:
+    """The target's depth from a list of its flows `(H, W, 2)` to one or two sources and a list of their poses
+    `T_{t->s}` (`(R, t)` or a (4, 4) [R | t], `t` of any norm; None: the pair has no pose), one camera `K` (3, 3) in
+    pixels of the flows; `reliable`: None, or one mask `(H, W)` (or None) per flow. Each pair is triangulated
+    (`triangulate_flow`), put on the scale of the first pair with a pose by the median ratio of their inverse depths
+    over the pixels valid in both (at least `MIN_COMMON`, else the later pair is left out) and the pairs are averaged
+    with weights `gain^2`. `fill`: 'smooth' (`fill_inverse_depth`) or 'median' (the median of the valid depth).
+
+    Returns `depth` float32 `(H, W)`: positive everywhere, in units of the first posed pair's `|t|` (1 everywhere when
+    no pixel is valid); `valid` bool `(H, W)`: triangulated, not filled; per pair, `scales` (the ratio k that put it on
+    that scale; None where left out or without a pose) and `valid_pairs` (its share of valid pixels)."""
+    if not (isinstance(flows, (list, tuple)) and 1 <= len(flows) <= 2):
+        raise ValueError(f"flows: expected a list of the flows to 1 or 2 sources, got {type(flows).__name__}"
+                         + (f" of {len(flows)}" if isinstance(flows, (list, tuple)) else ""))
+    if not (isinstance(poses, (list, tuple)) and len(poses) == len(flows)):
+        raise ValueError(f"poses: expected a list of one pose per flow ({len(flows)}), got {type(poses).__name__}"
+                         + (f" of {len(poses)}" if isinstance(poses, (list, tuple)) else ""))
+    if fill not in ("smooth", "median"): raise ValueError(f"fill: expected 'smooth' or 'median', got {fill!r}")
+    hw = _check_flow(flows[0], "flows[0]").shape[:2]
+    for j, f in enumerate(flows): _check_flow(f, f"flows[{j}]", hw)
+    rel = list(reliable) if isinstance(reliable, (list, tuple)) else [reliable] * len(flows)
+    if len(rel) != len(flows): raise ValueError(f"reliable: expected one mask per flow ({len(flows)}), got {len(rel)}")
+    parts = [None if p is None else triangulate_flow(f, K, *_check_pose(p, f"poses[{j}]"), r, min_parallax, tau_s)
+             for j, (f, p, r) in enumerate(zip(flows, poses, rel))]
+    num, den = np.zeros(hw), np.zeros(hw)
+    valid, ref, scales = np.zeros(hw, bool), None, []
+    for p in parts:
+        if p is None: scales.append(None); continue
+        v = p["valid"]
+        if ref is None: ref, k = p, 1.0
+        else:
+            both = ref["valid"] & v
+            if both.sum() < MIN_COMMON: scales.append(None); continue
+            k = float(np.median(p["rho"][both] / ref["rho"][both]))
+        w = (k * p["gain"]) ** 2                          # rho / k has the gain k g: variance sigma^2 / (k g)^2
+        num += np.where(v, w * p["rho"] / k, 0.0); den += np.where(v, w, 0.0)
+        valid |= v; scales.append(k)
+    rho = np.where(valid, num / np.maximum(den, 1e-300), 0.0)
+    if fill == "smooth": rho = fill_inverse_depth(rho, valid)
+    else: rho = np.where(valid, rho, 1.0 / np.median(1.0 / rho[valid])) if valid.any() else np.ones(hw)
+    return dict(depth=(1.0 / rho).astype(np.float32), valid=valid, scales=scales,
+                valid_pairs=[None if p is None else float(p["valid"].mean()) for p in parts])
+
+# %% ../nbs/16_moving.ipynb #1efa1b55
+def _check_image(x, name: str, hw=None) -> np.ndarray:
+    "`x` (RGB or gray, uint8 or float in [0, 1], at least 8x8) as gray uint8 `(H, W)`; ValueError naming `name` otherwise."
+    if not isinstance(x, np.ndarray) or x.ndim not in (2, 3) or (x.ndim == 3 and x.shape[2] != 3):
+        raise ValueError(f"{name}: expected an image (H, W) or (H, W, 3), got {type(x).__name__} {getattr(x, 'shape', '')}")
+    if x.dtype != np.uint8 and not np.issubdtype(x.dtype, np.floating):
+        raise ValueError(f"{name}: expected uint8, or float in [0, 1], got {x.dtype}")
+    if min(x.shape[:2]) < 8: raise ValueError(f"{name}: expected an image of at least 8x8 pixels, got {x.shape[:2]}")
+    if hw is not None and x.shape[:2] != tuple(hw):
+        raise ValueError(f"{name}: expected the size of img_t {tuple(hw)}, got {x.shape[:2]}")
+    return gray(x)
+
+def triangulated_depth(img_t: np.ndarray, sources, K, upsample: int = 2, min_parallax: float = 0.5, tau_s: float = 2.0,
+                       fb_max: float = 1.0, fill: str = "smooth") -> dict:
+    """Depth of the target image `img_t` from geometry alone. `sources`: a list of one or two neighbour images (frames
+    t-1 and t+1) of its size; images RGB or gray, uint8 or float in [0, 1]; `K` (3, 3) in pixels of `img_t`. For each
+    source, the five-point pose `T_{t->s}` (`fivepoint.estimate_essential`: unit translation) and the DIS flow t->s
+    (`dense_flow`), reliable where the forward-backward error is below `fb_max` and the source position inside the
+    image, triangulated and combined by `depth_from_flows` (`min_parallax`, `tau_s`, `fill`). All of it runs on the
+    images upsampled `upsample` times (bicubic; the thresholds are in pixels of `img_t`); the inverse depth is
+    area-averaged back.
+
+    Returns `depth` float32 `(H, W)`: positive everywhere, up to scale (units of the baseline of the first source
+    with a pose; 1 everywhere when none has one); `valid` bool `(H, W)`: triangulated (at least half of the pixel's
+    upsampled pixels), not filled; `pairs`: per source, dict(ok, reason, inliers, scale, valid share)."""
+    from epipolar_sfm.fivepoint import _check_K, estimate_essential
+    from epipolar_sfm.geometry import resize_intrinsics
+    a = _check_image(img_t, "img_t")
+    if not (isinstance(sources, (list, tuple)) and 1 <= len(sources) <= 2):
+        raise ValueError(f"sources: expected a list of 1 or 2 neighbour images (frames t-1, t+1), got {type(sources).__name__}"
+                         + (f" of {len(sources)}" if isinstance(sources, (list, tuple)) else ""))
+    srcs = [_check_image(s, f"sources[{j}]", a.shape) for j, s in enumerate(sources)]
+    K = _check_K(K)
+    if isinstance(upsample, bool) or not isinstance(upsample, (int, np.integer)) or not 1 <= upsample <= 8:
+        raise ValueError(f"upsample: expected an integer from 1 to 8, got {upsample!r}")
+    H, W = a.shape
+    u = int(upsample)
+    if u > 1:
+        up = lambda g: cv2.resize(g, (W * u, H * u), interpolation=cv2.INTER_CUBIC)
+        a, srcs, K = up(a), [up(s) for s in srcs], resize_intrinsics(K, (H, W), (H * u, W * u))
+    Hu, Wu = a.shape
+    x, y = np.meshgrid(np.arange(Wu, dtype=np.float32), np.arange(Hu, dtype=np.float32))
+    flows, poses, rel, fps = [], [], [], []
+    for s in srcs:
+        r = estimate_essential(a, s, K)
+        f, fb = dense_flow(a, s)
+        inside = (x + f[..., 0] >= 0) & (x + f[..., 0] <= Wu - 1) & (y + f[..., 1] >= 0) & (y + f[..., 1] <= Hu - 1)
+        flows.append(f); poses.append((r.R, r.t) if r.ok else None); rel.append((fb < fb_max * u) & inside); fps.append(r)
+    d = depth_from_flows(flows, K, poses, rel, min_parallax * u, tau_s * u, fill)
+    depth, valid = d["depth"], d["valid"]
+    if u > 1:
+        depth = 1.0 / cv2.resize(1.0 / depth.astype(np.float64), (W, H), interpolation=cv2.INTER_AREA)
+        valid = cv2.resize(valid.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA) >= 0.5
+    pairs = [dict(ok=bool(r.ok), reason=r.reason, inliers=int(r.inliers), scale=k, valid=v)
+             for r, k, v in zip(fps, d["scales"], d["valid_pairs"])]
+    return dict(depth=depth.astype(np.float32), valid=valid, pairs=pairs)
+
+# %% ../nbs/16_moving.ipynb #e231a881
+class GeometryDepth:
+    """`triangulated_depth` as a depth model for `eval_depth.evaluate_depth`: no weights, three views (the target and
+    frames t-1, t+1 as `eval_depth.source_indices` gives them; at a sequence's ends the one neighbour there), at
+    `size` (H, W) with intrinsics `K` (3, 3) at that size. Keyword arguments go to `triangulated_depth`. `.pairs`
+    collects the `pairs` of every image it scored, `.valid` each image's share of valid pixels."""
+    n_views = 3
+
+    def __init__(self, K, size, **kw):
+        from epipolar_sfm.fivepoint import _check_K, _check_size
+        self.K, self.size, self.kw = _check_K(K), _check_size(size, "size"), dict(kw)
+        if self.size is None: raise ValueError("size: expected (H, W), got None")
+        self.pairs, self.valid = [], []
+
+    def __call__(self, tgt, srcs):
+        "Depth `(B, 1, H, W)` (torch float32) of targets `(B, 3, H, W)` in [0, 1] with their sources `(B, 2, 3, H, W)`."
+        import torch
+        u8 = lambda x: np.clip(np.rint(x.permute(1, 2, 0).cpu().numpy() * 255.0), 0, 255).astype(np.uint8)
+        out = []
+        for b in range(tgt.shape[0]):
+            s = [u8(x) for x in srcs[b]]
+            if len(s) == 2 and np.array_equal(s[0], s[1]): s = s[:1]       # a sequence's end: its one neighbour
+            r = triangulated_depth(u8(tgt[b]), s, self.K, **self.kw)
+            self.pairs.append(r["pairs"]); self.valid.append(float(r["valid"].mean()))
+            out.append(torch.from_numpy(r["depth"])[None])
+        return torch.stack(out)
+
+def geometry_scores(data, frames=None, size=None, max_depth: float = 80.0, progress: bool = False, **kw) -> dict:
+    """`GeometryDepth` scored by `eval_depth.evaluate_depth` as the studies score a run: per-image median scaling, cap
+    `max_depth` metres, the constant depth beside it, the moving and low-texture subsets; on an odometry-layout root
+    with dense depth (the synthetic world) or a frame folder with depth/ (lidar PNGs), `frames` as there (e.g.
+    '3035-3049'), all from one camera; at `size` (H, W; default the frames' own) from the frames resized as the
+    networks get them. Keyword arguments go to `triangulated_depth`. Returns `evaluate_depth`'s result (`model`: the
+    geometry's measures, `constant`, `subsets`, `n_images`, `per_image`: each image's measures with its share of
+    `valid` pixels and its pairs without a pose, `no_pose`) with `geometry`: dict(valid (the mean share of valid
+    pixels), n_pairs, no_pose (pairs without a five-point pose), settings)."""
+    from pathlib import Path
+    from epipolar_sfm.eval_depth import _check_layout, _gt_sequences, evaluate_depth, select_frames
+    from epipolar_sfm.geometry import resize_intrinsics
+    data = Path(data)
+    if not data.exists(): raise FileNotFoundError(f"{data}: data folder not found")
+    layout = _check_layout(data, None, frames, None)
+    if layout == "raw":
+        raise ValueError(f"data: {data} is KITTI raw; geometry_scores takes an odometry-layout root with depth/ or a "
+                         "frame folder with depth/")
+    seqs = list({id(s): s for s, _ in select_frames(_gt_sequences(data, layout, need_K=True), frames)}.values())
+    if len({(tuple(np.round(s.K, 9).ravel()), tuple(s.size)) for s in seqs}) != 1:
+        raise ValueError(f"data: the scored frames of {data} come from cameras of different intrinsics or sizes; "
+                         "score one camera at a time (frames=)")
+    s0 = seqs[0]
+    size = tuple(s0.size) if size is None else tuple(int(x) for x in size)
+    model = GeometryDepth(resize_intrinsics(s0.K, tuple(s0.size), size), size, **kw)
+    r = evaluate_depth(model, data, frames=frames, max_depth=max_depth, extra_caps=(), keep_per_image=True,
+                       cache=False, progress=progress)
+    pairs = [p for ps in model.pairs for p in ps]
+    per = r.get("per_image", [])
+    if len(per) == len(model.valid):                              # every image had ground truth: one row each, in order
+        per = [{**row, "valid": v, "no_pose": sum(not p["ok"] for p in ps)} for row, v, ps in zip(per, model.valid, model.pairs)]
+    r["per_image"] = per
+    r["geometry"] = dict(valid=float(np.mean(model.valid)), n_pairs=len(pairs), no_pose=sum(not p["ok"] for p in pairs),
+                         settings=dict(size=list(size), **kw))
+    return r
+
+# %% ../nbs/16_moving.ipynb #07b5a152
+GEOMETRY_ROW = "geometry alone (five-point + DIS flow, no learning)"
+GEOMETRY_JSON = "geometry.json"
+# a table's column name -> the key of geometry.json's measures (the studies' tables and the demo's CSV columns)
+GEOMETRY_COLUMNS = {"Abs Rel": "abs_rel", "Sq Rel": "sq_rel", "RMSE": "rmse", "RMSE log": "rmse_log", "δ<1.25": "a1",
+                    "δ<1.25²": "a2", "δ<1.25³": "a3", "Abs Rel moving": "moving_abs_rel",
+                    "Abs Rel low texture": "low_texture_abs_rel", "abs_rel_moving": "moving_abs_rel",
+                    **{k: k for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")}}
+
+def read_geometry(folder) -> dict:
+    """`folder/geometry.json` (written by `bench/geometry_baseline.py`): `metrics` (abs_rel, sq_rel, rmse, rmse_log,
+    a1, a2, a3), `moving_abs_rel`, `low_texture_abs_rel`, `constant_abs_rel` (on the same frames), `valid`, `row`,
+    `command`, `date`, `commit`, `cpu`, ...; FileNotFoundError naming the command that writes it."""
+    import json
+    from pathlib import Path
+    p = Path(folder) / GEOMETRY_JSON
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: written by `python bench/geometry_baseline.py --results {Path(folder).as_posix()}`")
+    try: return json.loads(p.read_text())
+    except ValueError as e: raise ValueError(f"{p}: not valid JSON ({e})") from None
+
+def geometry_markdown_row(folder, header, digits: int = 3) -> str:
+    """The geometry's row of `folder/geometry.json` for a Markdown table whose header line is `header` (a string
+    '| run | seeds | Abs Rel | ...' or a list of column names): the first column names the row (`GEOMETRY_ROW`),
+    the columns of `GEOMETRY_COLUMNS` get their measure with `digits` decimals (a column 'RMSE' one fewer, as the
+    studies' tables print it), the others stay empty."""
+    cols = [c.strip() for c in header.strip().strip("|").split("|")] if isinstance(header, str) else [str(c) for c in header]
+    if not cols or not cols[0]: raise ValueError(f"header: expected a Markdown header line or column names, got {header!r}")
+    g = read_geometry(folder)
+    vals = {**g.get("metrics", {}), **{k: g.get(k) for k in ("moving_abs_rel", "low_texture_abs_rel")}}
+    def cell(c):
+        v = vals.get(GEOMETRY_COLUMNS.get(c, ""))
+        return "" if v is None else f"{v:.{digits - 1 if c == 'RMSE' else digits}f}"
+    return "|" + "|".join(f" {c} " if c else " " for c in [g.get("row", GEOMETRY_ROW)] + [cell(c) for c in cols[1:]]) + "|"
+
+def with_geometry_row(table: str, folder, digits: int = 3) -> str:
+    """The Markdown `table` (text with one table) with the geometry's row of `folder` just above its 'constant depth'
+    row (at the table's end when it has none), built from the table's own header line by `geometry_markdown_row`."""
+    lines = table.split("\n")
+    head = next((i for i, l in enumerate(lines) if l.startswith("|")), None)
+    if head is None: raise ValueError("table: expected a Markdown table (lines that start with '|')")
+    row = geometry_markdown_row(folder, lines[head], digits)
+    rows = [i for i in range(head, len(lines)) if lines[i].startswith("|")]
+    end = next((i for i, j in enumerate(rows) if j != rows[0] + i), len(rows))     # the table's own lines
+    const = [j for j in rows[:end] if lines[j].startswith("| constant depth")]
+    at = const[0] if const else rows[end - 1] + 1
+    return "\n".join(lines[:at] + [row] + lines[at:])

@@ -58,7 +58,12 @@ __all__ = ['RESUMABLE_FIELDS', 'CKPT_FORMAT', 'LOG_FIELDS', 'VIDEO_EXTS', 'IMAGE
 @dataclass
 class TrainConfig:
     """Everything a training run needs; saved complete as `runs/<name>/config.json`. The defaults are the paper's
-    (Adam 2e-4, betas 0.9/0.999, batch 4, 416x128, 3-frame snippets, the variant's loss weights, ~26 epochs)."""
+    (Adam 2e-4, betas 0.9/0.999, batch 4, 416x128, 3-frame snippets, the variant's networks and loss, a constant
+    learning rate without clipping, 26 epochs) except `augment` (on: scale, crop and flip, which the paper does not
+    describe), `footage` (auto: the still or flow mask on footage with followers, beyond the paper) and `precision`
+    (auto: bf16 where measured faster, a precision the paper does not state). The Eigen-Zhou `split` holds 39,810
+    targets where the paper had 33K, a list no switch gives. `TrainConfig.paper()` (`epipolar-sfm train --paper`) takes the paper's reading of
+    every switch, from the rows of `paper.DEVIATIONS`."""
     data: str | None = None            # dataset folder: KITTI raw / odometry / SfMLearner folder / frame folder / synthetic world
     layout: str = "auto"               # layout of `data`: auto (detected), raw, odometry, sfmlearner, folder
     split: str = "eigen_zhou_train"    # KITTI raw: train on the targets of this split ("all": every frame)
@@ -90,7 +95,7 @@ class TrainConfig:
     memory_format: str = "auto"        # auto (NCHW: channels_last was never faster under bf16 on this CPU), nchw, channels_last
     compile: bool = False              # torch.compile the networks (minutes of compilation first)
     device: str = "auto"               # auto (CUDA, then MPS, then CPU), cpu, cuda, cuda:1, mps
-    augment: bool = True               # random scale, crop and flip of the snippets (K and E follow)
+    augment: bool = True               # random scale, crop and flip of the snippets (K and E follow; beyond the paper)
     color_aug: float = 0.0             # with augment: probability of a colour change of the networks' inputs (monodepth2: 0.5; the loss sees the frames unchanged)
     ckpt_every: int = 1000             # steps between checkpoints (also at the last step, and at every epoch's end unless val_every is set)
     keep_last: int = 3                 # step_N.pt files kept besides last.pt and best.pt
@@ -145,6 +150,16 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         d["size"], d["betas"] = list(self.size), list(self.betas)
         return d
+
+    @classmethod
+    def paper(cls, **overrides) -> "TrainConfig":
+        """The paper's reading of every switch for `overrides`' variant (default `final`): `paper.paper_settings`, the
+        restoring flags of `paper.DEVIATIONS`; then `overrides`, whose `net` and `loss` merge over the paper's."""
+        from epipolar_sfm.paper import paper_settings       # `paper` reads this module's fields: imported when called
+        d = paper_settings(overrides.get("variant", cls.variant))
+        for k in ("net", "loss"):
+            if k in overrides: overrides = {**overrides, k: {**d[k], **dict(overrides[k] or {})}}
+        return cls(**{**d, **overrides})
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
@@ -1063,7 +1078,14 @@ def train_arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="JSON", help="a TrainConfig JSON (e.g. a run's config.json); flags override it")
     p.add_argument("--resume", metavar="RUN", help="continue the run in this folder with its saved config (flags override)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    from epipolar_sfm.paper import paper_settings
     defaults, comments = TrainConfig(), field_comments(TrainConfig)
+    ps = paper_settings()
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's reading of every switch (`TrainConfig.paper`, from `epipolar_sfm.paper.DEVIATIONS`): "
+                        + " ".join((f"--{'' if v else 'no-'}{k.replace('_', '-')}" if isinstance(v, bool) else f"--{k.replace('_', '-')} {v}")
+                                   for k, v in ps.items() if k not in ("net", "loss") and v != getattr(defaults, k))
+                        + ", the paper's networks and losses, the rest as the defaults; flags given with it override it")
     for f in dataclasses.fields(TrainConfig):
         names = ["--" + f.name.replace("_", "-")] + (["--batch"] if f.name == "batch_size" else [])
         kw = _field_parser(f)
@@ -1080,6 +1102,11 @@ def config_from_args(argv) -> TrainConfig:
         cj = Path(a.resume) / "config.json"
         if not cj.is_file(): raise FileNotFoundError(f"{cj}: --resume expects a run folder holding config.json")
         d.update(TrainConfig.load(cj).to_dict()); d["out"] = str(a.resume)
+    if a.paper:                                       # the paper's reading of the variant given, over the file's
+        from epipolar_sfm.paper import paper_settings
+        ps = paper_settings(getattr(a, "variant", d.get("variant", TrainConfig.variant)))
+        d.update({k: v for k, v in ps.items() if k not in ("net", "loss")})
+        for k in ("net", "loss"): d[k] = {**d.get(k, {}), **ps[k]}
     for f in dataclasses.fields(TrainConfig):
         if hasattr(a, f.name):
             v = getattr(a, f.name)
@@ -1092,6 +1119,10 @@ def config_from_args(argv) -> TrainConfig:
 def cli_train(argv: list[str] | None = None) -> int:
     "`epipolar-sfm train`: train one variant (see `train_arg_parser` for every flag)."
     cfg = config_from_args(argv)
+    if "--paper" in (sys.argv[1:] if argv is None else argv) and _dist_env()[0] == 0:
+        from epipolar_sfm.paper import paper_commands
+        print("--paper: the paper's reading of the data's five-point cache and snippets also asks for "
+              + "; ".join(paper_commands()) + " (run on the data before training)")
     try: run = train(cfg)
     except TrainingDiverged as e:
         print(f"epipolar-sfm train: {e}", file=sys.stderr); return 1
@@ -1360,11 +1391,21 @@ def cli_predict(argv: list[str] | None = None) -> int:
     if h is None and (a.ground_normal is not None or a.ground_max_tilt is not None):
         p.error("--ground-normal, --ground-max-tilt: the road plane of --camera-height (or the run's metric.json); neither is given")
     frames = read_inputs(a.inputs, a.every, a.max_frames)
+    need_K = a.ply or h is not None                     # depth and the trajectory need no intrinsics; these outputs do
     if a.K is not None: K, K_from = _check_K(a.K, frames[0][1].shape[:2], "--K"), "--K"
     else:
-        K, K_from = inputs_K(a.inputs)
-        if K is not None: K = _check_K(K, frames[0][1].shape[:2], str(K_from))
-    if K is None and (a.ply or h is not None):
+        try:
+            K, K_from = inputs_K(a.inputs)
+            if K is not None: K = _check_K(K, frames[0][1].shape[:2], str(K_from))
+        except ValueError as e:                         # a sidecar that is not K.txt or KITTI's calib.txt
+            if need_K:
+                raise ValueError(f"{e}; the frames' intrinsics are read from K.txt ('fx fy cx cy', or a 3x3 matrix) or KITTI's "
+                                 "calib.txt ('P2: ' and 12 numbers): pass --K FX FY CX CY (pixels at the frames' resolution) "
+                                 "to give them instead") from None
+            print(f"epipolar-sfm predict: warning: {e}; intrinsics not read (depth needs none; --ply and --camera-height "
+                  "would)", file=sys.stderr)
+            K, K_from = None, None
+    if K is None and need_K:
         need = [x for x, on in (("--ply", a.ply), (f"--camera-height{note}", h is not None)) if on]
         raise ValueError(f"--K: {' and '.join(need)} need{'s' if len(need) == 1 else ''} the frames' intrinsics: pass --K FX FY CX CY (pixels at the frames' "
                          f"resolution), or put K.txt ('fx fy cx cy') in {Path(a.inputs[0]) if Path(a.inputs[0]).is_dir() else Path(a.inputs[0]).parent}")

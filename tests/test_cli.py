@@ -27,10 +27,11 @@ def test_demo_runs_and_passes(tmp_path):
     assert "PASSED" in r.stdout
     res = json.loads((out / "demo.json").read_text())
     assert res["steps"] == 3 and res["pairs_ok"] >= 0.9 * res["pairs"] and res["tdir_err_deg"] < 5, res
-    assert [row["method"] for row in res["table"]] == ["final", "sfmlearner", "constant depth"], res["table"]
+    from epipolar_sfm.moving import GEOMETRY_ROW
+    assert [row["method"] for row in res["table"]] == ["final", "sfmlearner", "constant depth", GEOMETRY_ROW], res["table"]
     assert (out / "data" / "world-0-train" / "sequences" / "00" / "essential_image_2_208x64.npz").exists()
     table = (out / "depth_table.md").read_text()
-    for row in ("| final |", "| sfmlearner |", "| constant depth |"): assert row in table, table
+    for row in ("| final |", "| sfmlearner |", "| constant depth |", f"| {GEOMETRY_ROW} |"): assert row in table, table
     assert (out / "depth_maps.png").stat().st_size > 1000
     # --results: the same files, and meta.json says how they were made; the table is its CSV under the demo's caption
     for f in ("depth_table.md", "depth_table.csv", "depth_maps.png", "demo.json"):
@@ -81,7 +82,6 @@ def _parser_of(name):
     import argparse
     from epipolar_sfm.cli import _resolve
     fn, seen = _resolve(name), []
-    assert fn is not None, f"{name}: not built"
     def grab(self, args=None, namespace=None):
         seen.append(self); raise _Parsed
     old = argparse.ArgumentParser.parse_args

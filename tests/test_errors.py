@@ -46,7 +46,7 @@ import cv2
 import numpy as np
 import pytest
 
-from epipolar_sfm.cli import COMMANDS, INTERRUPTED, _resolve, main
+from epipolar_sfm.cli import COMMANDS, INTERRUPTED, main
 from epipolar_sfm.core import fixture
 
 HW = (64, 208)
@@ -314,9 +314,6 @@ CASES = [
     Case("ablation: unknown --only entry", ["ablation", "--only", "nosuch", "--out", "{t}/abl", "--steps", "1", "--no-progress"], 1,
          ["--only: unknown study entries ['nosuch']"]),
 ]
-# a stage that is not built yet says so (and gets its rows when it lands: test_every_command_has_a_case)
-CASES += [Case(f"{c}: not built yet", [c], 2, [f"epipolar-sfm {c}: this stage is not built yet"]) for c in COMMANDS if _resolve(c) is None]
-CASES = [c for c in CASES if c.argv[0] not in COMMANDS or _resolve(c.argv[0]) is not None or c.name.endswith("not built yet")]
 
 
 def _fp_cache(t: Path):
@@ -426,9 +423,9 @@ def test_bad_input_gets_one_clear_line(case, results):
 
 
 def test_every_command_has_a_case():
-    "A built subcommand without a row in CASES: add rows for it (see the docstring at the top of this file)."
+    "A subcommand without a row in CASES: add rows for it (see the docstring at the top of this file)."
     covered = {c.argv[0] for c in CASES}
-    missing = [c for c in COMMANDS if _resolve(c) is not None and c not in covered]
+    missing = [c for c in COMMANDS if c not in covered]
     assert not missing, f"subcommands without bad-input cases in tests/test_errors.py: {missing}"
 
 
