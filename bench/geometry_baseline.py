@@ -36,7 +36,7 @@ MATCH_TOL = 1e-4       # the constant's Abs Rel here and in the study's table (4
 def study_data(folder: Path, work: Path) -> dict:
     """Where a study's held-out frames are: dict(data, frames, size, what, world_seed) from its meta.json, rendering a
     synthetic held-out world under `work` when it is not there yet."""
-    from epipolar_sfm.ablation import preset_from_meta, real_source
+    from epipolar_sfm.studies.ablation import preset_from_meta, real_source
     meta_path = folder / "meta.json"
     if not meta_path.is_file(): raise FileNotFoundError(f"{meta_path}: a study's results folder has one")
     meta = json.loads(meta_path.read_text())
@@ -72,7 +72,7 @@ def study_constant(folder: Path) -> float | None:
 
 def score(folder: Path, work: Path, choices: bool = False, command: str | None = None) -> dict:
     "Score one study and write its geometry.json; returns what it wrote."
-    from epipolar_sfm.ablation import machine_info
+    from epipolar_sfm.studies.ablation import machine_info
     from epipolar_sfm.core import atomic_write_text
     from epipolar_sfm.moving import GEOMETRY_JSON, GEOMETRY_ROW, geometry_scores
     t0 = time.time()

@@ -56,7 +56,7 @@ PCT=$("$PY" -c "import sys; print(f'{100 * float(sys.argv[1]):g}pct')" "$FRACTIO
 RAW=runs/kitti-size/tree-$PCT/raw
 echo "3. train final at 416x128: $STEPS steps or $TRAIN_MIN min, torchrun --nproc_per_node $NPROC"
 rm -rf runs/kitti-size/gpu-train
-timeout 230 "$PY" -m torch.distributed.run --standalone --nproc_per_node "$NPROC" -m epipolar_sfm.cli train \
+timeout 230 "$PY" -m torch.distributed.run --standalone --nproc_per_node "$NPROC" -m epipolar_sfm.studies.cli train \
   --data "$RAW" --variant final --size 128 416 --steps "$STEPS" --time-limit-min "$TRAIN_MIN" \
   --workers "$LOADER_WORKERS" --device cuda --log-every 50 --ckpt-every 100000 --no-progress --tensorboard off \
   --out runs/kitti-size/gpu-train > "$OUT/train.txt" 2>&1

@@ -7,7 +7,7 @@ weights of a seed, on a few batches of a training world. Prints a table (one row
 
 Measured (synthetic world 0 of synthetic-cpu-claims, seed 0, 208x64, width 0.25, first batch):
 final 0.592 / 8.58 / 6.86, first-order 0.592 / 2.23 / 6.86, final+ (tau 0.05) 0.679 / 8.58 / 6.86: at the start the
-data term is 12-15 times smaller than the regularisers in `final` (see nbs/03_losses, the final+ diagnosis).
+data term is 12-15 times smaller than the regularisers in `final` (see nbs/09_losses, the final+ diagnosis).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import torch
 def grad_norms(cfg, batch) -> dict:
     "The gradient norm over the depth net of the data term, lambda_s x smoothness and lambda_d x consistency."
     from epipolar_sfm.losses import total_loss
-    from epipolar_sfm.train import build_nets
+    from epipolar_sfm.trainer import build_nets
     nets, _, _ = build_nets(cfg, torch.device("cpu"))
     lc = cfg.variant_spec().loss
     data_only = lc.replace(lambda_smooth=0.0, lambda_depth=0.0)
@@ -38,7 +38,8 @@ def grad_norms(cfg, batch) -> dict:
 
 def main(argv=None):
     from epipolar_sfm.data import collate_snippets
-    from epipolar_sfm.train import TrainConfig, build_datasets
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.trainer import build_datasets
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="a prepared training folder (synthetic world, frame folder, KITTI)")
     p.add_argument("--variants", nargs="+", default=["final", "first-order", "final+"])

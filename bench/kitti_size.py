@@ -420,7 +420,8 @@ sys.exit(rc)
 _INDEX = r'''
 import json, sys, time
 t0 = time.perf_counter()
-from epipolar_sfm.train import TrainConfig, build_datasets
+from epipolar_sfm.config import TrainConfig
+from epipolar_sfm.trainer import build_datasets
 t1 = time.perf_counter()
 cfg = TrainConfig(data=sys.argv[1], size=(int(sys.argv[2]), int(sys.argv[3])), val_split="eigen_zhou_val")
 tr, val = build_datasets(cfg)
@@ -432,7 +433,8 @@ print(json.dumps({"import_s": t1 - t0, "work_s": t2 - t1, "units": len(tr), "val
 _LOADER = r'''
 import json, sys, time
 t0 = time.perf_counter()
-from epipolar_sfm.train import TrainConfig, build_datasets, make_loader
+from epipolar_sfm.config import TrainConfig
+from epipolar_sfm.trainer import build_datasets, make_loader
 cfg = TrainConfig(data=sys.argv[1], size=(int(sys.argv[2]), int(sys.argv[3])), workers=int(sys.argv[4]), batch_size=int(sys.argv[5]))
 tr, _ = build_datasets(cfg, verbose=False)
 sampler, loader = make_loader(tr, cfg)
@@ -540,7 +542,7 @@ def tree_for(out: Path, fraction: float) -> Path:
     return out if fraction >= 1 else out.with_name(f"{out.name}-{tag(fraction)}")
 
 
-def _cli(*args) -> list: return [sys.executable, "-m", "epipolar_sfm.cli", *map(str, args)]
+def _cli(*args) -> list: return [sys.executable, "-m", "epipolar_sfm.studies.cli", *map(str, args)]
 
 
 def _row(stage, fraction, units, unit, r, disk_bytes=0.0, work_s=None, startup_s=None, note="", load0=""):
@@ -760,7 +762,7 @@ def plot(rows: list, path: Path, flags: list):
 
 
 def measure(a) -> int:
-    from epipolar_sfm.ablation import write_meta
+    from epipolar_sfm.studies.ablation import write_meta
     results = Path(a.results)
     results.mkdir(parents=True, exist_ok=True)
     csv_path = results / "stages.csv"

@@ -45,7 +45,8 @@ def bench(ds, workers, batches, batch_size):
 
 def train_rate(data, size, steps, out, store=True):
     "snippets/s that `train` logs (mean over its log rows after the first), for `final` at width 0.25."
-    from epipolar_sfm.train import TrainConfig, train
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.trainer import train
     if not store:                              # hide the store: the loader decodes the originals
         for d in Path(data).glob(".frames"): d.rename(d.with_name(".frames-hidden"))
     try:

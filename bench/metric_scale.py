@@ -1,5 +1,5 @@
-"""Metric depth from the camera's height, scored against ground truth (see nbs/17_metric.ipynb and the scalings of
-nbs/08_eval_depth.ipynb): every run is evaluated on the held-out frames with median scaling, no scaling, and
+"""Metric depth from the camera's height, scored against ground truth (see nbs/14_metric.ipynb and the scalings of
+nbs/18_eval_depth.ipynb): every run is evaluated on the held-out frames with median scaling, no scaling, and
 camera-height scaling (per frame, and the sequence-median variant) with the road plane's normal kept near each of:
 the down axis (within 20 degrees), the road normal measured for the mount (within --max-tilt), and the road normal
 that the direction of travel gives (metric.travel_axis of the run's pose net on the scored frames: within
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epipolar_sfm.ablation import PRESETS, write_meta
+from epipolar_sfm.studies.ablation import PRESETS, write_meta
 from epipolar_sfm.core import atomic_write_text
 from epipolar_sfm.data import FrameFolder, read_gt_depth
 from epipolar_sfm.eval_depth import METRICS, _frame_spec, evaluate_depth, select_frames

@@ -42,7 +42,7 @@ from types import SimpleNamespace
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from epipolar_sfm.ablation import write_meta          # noqa: E402
+from epipolar_sfm.studies.ablation import write_meta          # noqa: E402
 from epipolar_sfm.core import atomic_path, fixture    # noqa: E402
 
 BUDGET = ["--net", "width=0.25", "--lr", "1e-3", "--workers", "0", "--no-progress"]
@@ -89,7 +89,7 @@ def recipe_commands(recipe: dict, frames: Path, K, run: Path, steps: int) -> lis
 
 
 def _cli(args: list, log) -> None:
-    cmd = [sys.executable, "-m", "epipolar_sfm.cli", *args]
+    cmd = [sys.executable, "-m", "epipolar_sfm.studies.cli", *args]
     print("$ epipolar-sfm " + shlex.join(args), file=log, flush=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     r = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
@@ -170,7 +170,7 @@ def follower_depth(run: Path, test: Path, K) -> float:
     import numpy as np
     from epipolar_sfm.eval_depth import scale_and_clip
     from epipolar_sfm.kitti import read_image
-    from epipolar_sfm.train import load_checkpoint, predict_depth
+    from epipolar_sfm.inference import load_checkpoint, predict_depth
     m = load_checkpoint(run)
     t, b, l, r = queue_box(K)
     out = []

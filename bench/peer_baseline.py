@@ -172,7 +172,7 @@ def _peer_step_fn(disp_net, pose_net, opt, lf, smooth_w, precision):
 
 def train_peer(a, run: Path) -> dict:
     from epipolar_sfm.data import collate_snippets
-    from epipolar_sfm.train import ResumableSampler, SeededDataset
+    from epipolar_sfm.trainer import ResumableSampler, SeededDataset
     DispNetS, PoseExpNet, lf, _ = _peer()
     size = tuple(a.size)
     train_ds, val_ds = train_dataset(a.data, size), val_dataset(a.val, size)
@@ -235,7 +235,9 @@ def train_peer(a, run: Path) -> dict:
 # --------------------------------------------------------------------------------------------------- our variant
 def train_ours(a, run: Path) -> dict:
     from epipolar_sfm.losses import disp_to_depth
-    from epipolar_sfm.train import TrainConfig, read_checkpoint, read_log, train
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.checkpoints import read_checkpoint
+    from epipolar_sfm.trainer import read_log, train
     net = {"width": 1.0, **json.loads(a.net)}; loss = json.loads(a.loss)      # --net may set the width
     cfg = TrainConfig(data=a.data, val_data=a.val, val_max=64, variant=a.variant, size=tuple(a.size), batch_size=a.batch,
                       steps=a.steps, lr=a.lr, warmup_steps=a.warmup, seed=a.seed, workers=0, net=net, loss=loss,

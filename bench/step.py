@@ -35,7 +35,7 @@ from epipolar_sfm.epipolar import essential_from_pose
 from epipolar_sfm.geometry import pose_vec2mat
 from epipolar_sfm.losses import total_loss
 from epipolar_sfm.nets import variant
-from epipolar_sfm.train import Nets
+from epipolar_sfm.nets import Nets
 
 PEER = Path(__file__).resolve().parents[2] / "shared" / "peers" / "sfmlearner_pytorch" / "time_step.py"
 

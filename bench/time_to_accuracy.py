@@ -44,7 +44,7 @@ sys.path.insert(0, str(HERE.parent)); sys.path.insert(0, str(HERE))
 import peer_baseline as pb                                    # noqa: E402  the peer's step and the common evaluation
 
 BUDGETS = (2, 5, 10, 20, 40)
-from epipolar_sfm.cli import TTA_OURS as OUR_ROW, TTA_SAME_RECIPE as SAME_RECIPE   # noqa: E402  fixed before the runs
+from epipolar_sfm.studies.cli import TTA_OURS as OUR_ROW, TTA_SAME_RECIPE as SAME_RECIPE   # noqa: E402  fixed before the runs
 WARMUP = ("reg_warmup_steps", 300)
 ROWS = {
     "peer": dict(kind="peer", label="SfmLearner-Pytorch code (width 1, lr 2e-4, smoothness 0.1)", lr=2e-4, smooth_weight=0.1),
@@ -102,8 +102,8 @@ def worlds(data: Path, seed: int, frames: int = 1, size=None) -> tuple:
     """The demo's training and held-out worlds (`cli.DEMO_PRESET`), with `frames` times the training frames, at `size`
     (H, W; None: the demo's) for both; rendered once."""
     import dataclasses as dc
-    from epipolar_sfm.ablation import Preset, make_benchmark
-    from epipolar_sfm.cli import DEMO_PRESET
+    from epipolar_sfm.studies.ablation import Preset, make_benchmark
+    from epipolar_sfm.studies.cli import DEMO_PRESET
     p, base = Preset(**DEMO_PRESET, steps=1), data
     if size is not None and tuple(size) != tuple(p.size):
         p = dc.replace(p, size=tuple(size)); data = data / f"size{p.size[1]}x{p.size[0]}"
@@ -122,7 +122,9 @@ def _kept(run: Path, minutes: float) -> Path: return run / "kept" / f"min-{minut
 
 # --------------------------------------------------------------------------------------------------- ours
 def train_ours(spec, run: Path, train_root, size, budgets, seed):
-    from epipolar_sfm.train import TrainConfig, read_checkpoint, train
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.checkpoints import read_checkpoint
+    from epipolar_sfm.trainer import train
     for m in budgets:
         if _kept(run, m).is_file(): continue
         cfg = TrainConfig(data=str(train_root), variant=spec["variant"], size=size, batch_size=spec.get("batch", 4), steps=spec.get("steps", 10 ** 7),
@@ -142,7 +144,7 @@ def train_ours(spec, run: Path, train_root, size, budgets, seed):
 @torch.no_grad()
 def score_ours(path: Path, val_ds) -> dict:
     from epipolar_sfm.losses import disp_to_depth
-    from epipolar_sfm.train import load_checkpoint
+    from epipolar_sfm.inference import load_checkpoint
     m = load_checkpoint(path, "cpu")
     dn = m.depth_net
     views = lambda b: torch.cat([b["tgt"], *[b["srcs"][:, i] for i in range(dn.n_views - 1)]], 1)
@@ -153,7 +155,7 @@ def score_ours(path: Path, val_ds) -> dict:
 # --------------------------------------------------------------------------------------------------- the peer's code
 def train_peer(spec, run: Path, train_root, size, budgets, seed):
     from epipolar_sfm.data import collate_snippets
-    from epipolar_sfm.train import ResumableSampler, SeededDataset
+    from epipolar_sfm.trainer import ResumableSampler, SeededDataset
     from torch.utils.data import DataLoader
     DispNetS, PoseExpNet, lf, _ = pb._peer()
     todo = [m for m in budgets if not _kept(run, m).is_file()]
@@ -248,7 +250,8 @@ def diagnose(ckpt: Path, data: Path, n_batches: int = 10) -> dict:
     from epipolar_sfm.data import KittiOdometry, SnippetDataset, collate_snippets
     from epipolar_sfm.geometry import pose_vec2mat
     from epipolar_sfm.losses import disp_to_depth, total_loss
-    from epipolar_sfm.train import Nets, load_checkpoint
+    from epipolar_sfm.nets import Nets
+    from epipolar_sfm.inference import load_checkpoint
     train_root, test_root, size = worlds(data, 0)
     m = load_checkpoint(ckpt, "cpu")
     cfg, nets = m.variant.loss, Nets(m.depth_net, m.pose_net).eval()
@@ -312,7 +315,7 @@ def run_row(name: str, a) -> Path:
     inv_path = run / "invocations.json"
     invs = json.loads(inv_path.read_text()) if inv_path.is_file() else []
     from datetime import datetime, timezone
-    from epipolar_sfm.ablation import machine_info
+    from epipolar_sfm.studies.ablation import machine_info
     from epipolar_sfm.core import atomic_write_text
     m = machine_info()
     invs.append(dict(date=datetime.now(timezone.utc).isoformat(timespec="seconds"), commit=m["commit"], cpu=m["cpu"],
@@ -360,7 +363,7 @@ def table(a):
     # `sfmlearner` (`sfmlearner-w0.5`): the difference of the two is what the paper's terms add at that recipe, and the
     # ratio of our row to the peer's code is the rest (the recipe: width, lr, warm-up, the trainer)
     ratio, terms = [], []
-    from epipolar_sfm.ablation import t_quantile
+    from epipolar_sfm.studies.ablation import t_quantile
     for m in mins:
         at = lambda k: g[(g.minutes == m) & (g.row == k)]
         ours, peer = at(OUR_ROW), at("peer")

@@ -24,8 +24,8 @@ from tqdm.std import tqdm as _tqdm_std
 
 # %% auto #0
 __all__ = ['finite_checks', 'check_tensor', 'atomic_path', 'atomic_write_bytes', 'atomic_write_text', 'file_sha256',
-           'atomic_write_verified', 'FolderBusy', 'folder_lock', 'PlainTqdm', 'tqdm', 'get_device', 'repo_root',
-           'shared_dir', 'fixture']
+           'atomic_write_verified', 'FolderBusy', 'folder_lock', 'PlainTqdm', 'tqdm', 'md_cell', 'markdown_table',
+           'get_device', 'repo_root', 'shared_dir', 'fixture']
 
 # %% ../nbs/00_core.ipynb #37f5d2f7
 _FINITE_CHECKS = [True]
@@ -210,6 +210,31 @@ class tqdm(_tqdm_auto):
         widget = f is None and _tqdm_auto.__module__.startswith("tqdm.notebook")
         if not widget and not _isatty(f if f is not None else sys.stderr): return PlainTqdm(*args, **kwargs)
         return super().__new__(cls, *args, **kwargs)
+
+# %% ../nbs/00_core.ipynb #e3dcd52c
+def md_cell(v, digits: int = 4) -> str:
+    "One Markdown table cell: `None` empty, a float at `digits` decimals, pipes escaped, newlines as spaces."
+    if v is None: return ""
+    s = f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+    return s.replace("|", "\\|").replace("\n", " ")
+
+def markdown_table(rows, columns=None, names=None, cell=md_cell) -> str:
+    """A Markdown table (no trailing newline). `rows`: dicts (or a pandas DataFrame: its records), then `columns`
+    picks and orders their keys (default: the first row's); or sequences, then `columns` is the header. `names`:
+    the header shown instead of `columns`; `cell`: how a value becomes text (`md_cell`)."""
+    if hasattr(rows, "to_dict"): rows = rows.to_dict("records")
+    rows = list(rows)
+    if rows and isinstance(rows[0], dict):
+        columns = list(columns or rows[0].keys())
+        rows = [[r.get(c) for c in columns] for r in rows]
+    columns = list(columns or [])
+    head = list(names) if names is not None else columns
+    if any(len(r) != len(head) for r in rows):
+        bad = next(r for r in rows if len(r) != len(head))
+        raise ValueError(f"markdown_table: a row of {len(bad)} cells under a header of {len(head)}: {list(bad)!r}")
+    out = ["| " + " | ".join(md_cell(h) for h in head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(out)
 
 # %% ../nbs/00_core.ipynb #7f1612b8
 def get_device(device: str | torch.device | None = "auto") -> torch.device:

@@ -10,7 +10,7 @@ def run(*args, timeout=300):
 
 
 def test_help_lists_every_command():
-    from epipolar_sfm.cli import COMMANDS
+    from epipolar_sfm.studies.cli import COMMANDS
     r = run("--help")
     assert r.returncode == 0, r.stderr
     for name in COMMANDS:
@@ -20,7 +20,7 @@ def test_help_lists_every_command():
 def test_demo_runs_and_passes(tmp_path):
     import json
     import pandas as pd
-    from epipolar_sfm.cli import demo_table_markdown
+    from epipolar_sfm.studies.cli import demo_table_markdown
     out, res_dir = tmp_path / "demo", tmp_path / "res"
     r = run("demo", "--quick", "--out", str(out), "--results", str(res_dir))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -80,7 +80,7 @@ class _Parsed(Exception):
 def _parser_of(name):
     "The argparse parser of subcommand `name`, caught at the moment it would parse (nothing runs)."
     import argparse
-    from epipolar_sfm.cli import _resolve
+    from epipolar_sfm.studies.cli import _resolve
     fn, seen = _resolve(name), []
     def grab(self, args=None, namespace=None):
         seen.append(self); raise _Parsed
@@ -109,7 +109,7 @@ PENDING: dict = {}          # command -> notebook, for flags still without help 
 
 
 def _commands():
-    from epipolar_sfm.cli import COMMANDS
+    from epipolar_sfm.studies.cli import COMMANDS
     return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=f"flags without help in nbs/{PENDING[n]}.ipynb"))
             if n in PENDING else n for n in COMMANDS]
 
@@ -122,7 +122,8 @@ def test_every_flag_has_help(name):
 
 def test_train_help_comes_from_the_config_comments():
     import dataclasses
-    from epipolar_sfm.train import TrainConfig, field_comments
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.trainer import field_comments
     comments = field_comments(TrainConfig)
     assert set(comments) == {f.name for f in dataclasses.fields(TrainConfig)}, "a TrainConfig field without a comment"
     r = run("train", "--help")

@@ -35,7 +35,7 @@ def page_of(nb: Path) -> str:
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
-    from epipolar_sfm.docs import build_docs
+    from epipolar_sfm.studies.docs import build_docs
     out = tmp_path_factory.mktemp("docs")
     error = None
     with warnings.catch_warnings(record=True) as w:
@@ -109,7 +109,7 @@ def test_every_notebook_renders(site):
     mixed = [" | ".join(str(x.message).split("---")[1].strip().splitlines()[:2]) for x in w
              if "imports and other code" in str(x.message)]
     assert not mixed, f"cells that mix imports and code (nbdev runs them while rendering): {mixed}"
-    html = (out / "00_geometry.html").read_text()
+    html = (out / "03_geometry.html").read_text()
     assert "inverse_warp" in html and "Inverse warping" in html
 
 
@@ -231,7 +231,7 @@ def test_pages_typeset_in_chromium(site, tmp_path):
     exe = next((shutil.which(x) for x in ("chromium", "chromium-browser", "google-chrome") if shutil.which(x)), None)
     if exe is None: pytest.skip("no Chromium: the in-browser check is done where one is installed")
     out, _, _ = site
-    for page in ("00_geometry.html", "01_epipolar.html", "03_losses.html"):
+    for page in ("03_geometry.html", "04_epipolar.html", "09_losses.html"):
         n_math = len(parse(out / page).maths)
         r = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-quic",
                             "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -258,4 +258,4 @@ def test_links_go_to_pages_or_files_that_exist(site):
                 if not target.exists(): bad.append(f"{page}: {href} (no such file)")
     assert not bad, bad[:10]
     source = [h for nb in notebooks() for h, _ in parse(out / page_of(nb)).links if h.endswith(".py")]
-    assert any(h.endswith("epipolar_sfm/train.py") for h in source), source[:5]   # "source" opens the checkout's file
+    assert any(h.endswith("epipolar_sfm/trainer.py") for h in source), source[:5]   # "source" opens the checkout's file

@@ -2,7 +2,7 @@
 
 Each row of `CASES` runs `epipolar-sfm ARGV...` in a fresh scratch folder (as `cli.main` in a process forked from
 one interpreter that imported every subcommand once, two at a time: see `ZYGOTE`; rows with `real=True` as a fresh
-`python -m epipolar_sfm.cli`) and asserts
+`python -m epipolar_sfm.studies.cli`) and asserts
 
 * the exit status `rc`: 1 failure (bad input or environment), 2 usage (a bad flag), 0 where the command must
   warn and go on (a truncated frame, a corrupt cache that it rebuilds);
@@ -46,7 +46,7 @@ import cv2
 import numpy as np
 import pytest
 
-from epipolar_sfm.cli import COMMANDS, INTERRUPTED, main
+from epipolar_sfm.studies.cli import COMMANDS, INTERRUPTED, main
 from epipolar_sfm.core import fixture
 
 HW = (64, 208)
@@ -164,7 +164,7 @@ class Case:
     says: list = field(default_factory=list)   # strings stderr must contain ("{t}" filled in)
     setup: Callable | None = None          # setup(t) builds the bad input
     check: Callable | None = None          # check(t, result) asserts more
-    real: bool = False                     # run as a fresh `python -m epipolar_sfm.cli` (else forked, see `results`)
+    real: bool = False                     # run as a fresh `python -m epipolar_sfm.studies.cli` (else forked, see `results`)
 
 
 CASES = [
@@ -334,18 +334,18 @@ def _env(**extra):
 
 
 def cli(argv, cwd, timeout=240, **kw):
-    return subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *map(str, argv)], cwd=cwd, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "epipolar_sfm.studies.cli", *map(str, argv)], cwd=cwd, capture_output=True,
                           text=True, timeout=timeout, env=_env(), **kw)
 
 
 # A fresh interpreter spends 1-3 s importing torch before it reads its arguments (more on this shared 2-core
 # machine), which would make the table take minutes. So the rows run in processes forked from one interpreter
 # that has imported every subcommand's module once: each child sets its working directory, environment, stdout
-# and stderr, and runs `cli.main(argv)` as `python -m epipolar_sfm.cli` does (an uncaught exception prints its
+# and stderr, and runs `cli.main(argv)` as `python -m epipolar_sfm.studies.cli` does (an uncaught exception prints its
 # traceback and exits 1). Rows with `real=True` (and the tests further down) run the real command line.
 ZYGOTE = textwrap.dedent(r"""
     import importlib, json, os, sys, traceback
-    import epipolar_sfm.cli as cli
+    import epipolar_sfm.studies.cli as cli
     for mod, _, _ in cli.COMMANDS.values():
         try: importlib.import_module(mod)
         except Exception: pass
@@ -432,7 +432,7 @@ def test_every_command_has_a_case():
 # ----------------------------------------------------------------------------------------------------------------
 # main: debug switch, genuine bugs, exit statuses (in-process: fast)
 def test_debug_env_and_bugs(monkeypatch, capsys):
-    import epipolar_sfm.cli as cli_mod
+    import epipolar_sfm.studies.cli as cli_mod
     def buggy(argv): return {}["no such key"]
     def bad(argv): raise ValueError("x.txt: expected 3 numbers, got 2\n(more)")
     def full(argv): raise OSError(errno.ENOSPC, "cannot write (No space left on device)", "/data/a.npz")
@@ -532,7 +532,7 @@ def _interrupt(argv, cwd, done: Callable, whole_group: bool, slow_dir: Path, tim
     "Start `epipolar-sfm ARGV` slowed down, wait until done() is true, send SIGINT (to its process group: Ctrl-C)."
     (slow_dir / "sitecustomize.py").write_text(SLOW)
     env = _env(PYTHONPATH=os.pathsep.join([str(slow_dir), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    p = subprocess.Popen([sys.executable, "-m", "epipolar_sfm.cli", *map(str, argv)], cwd=cwd, env=env, text=True,
+    p = subprocess.Popen([sys.executable, "-m", "epipolar_sfm.studies.cli", *map(str, argv)], cwd=cwd, env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                          # a runner that starts the suite in the background (`cmd &` in a script) hands its children
                          # SIGINT ignored, and Python then never raises KeyboardInterrupt: give the child Ctrl-C back

@@ -73,7 +73,9 @@ def test_bad_arguments_name_what_is_wrong(tmp_path):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     torch = pytest.importorskip("torch")
-    train_mod = pytest.importorskip("epipolar_sfm.train")
+    pytest.importorskip("epipolar_sfm.trainer")
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.trainer import train
     from epipolar_sfm.data import KittiOdometry, build_cache
     from epipolar_sfm.synthetic import make_synthetic_dataset
     torch.set_num_threads(1)
@@ -81,9 +83,9 @@ def tiny_run(tmp_path_factory):
     world = root / "world"
     make_synthetic_dataset(world, n_sequences=1, n_frames=8, size=(64, 208), seed=0, progress=False)
     build_cache(KittiOdometry(world).sequences[0], size=(64, 208), workers=0, progress=False)
-    cfg = train_mod.TrainConfig(data=str(world), steps=2, net={"width": 0.125}, size=(64, 208), batch_size=2,
+    cfg = TrainConfig(data=str(world), steps=2, net={"width": 0.125}, size=(64, 208), batch_size=2,
                                 workers=0, out=str(root / "runs" / "tiny"), progress=False, tensorboard="off")
-    run = train_mod.train(cfg)
+    run = train(cfg)
     return Path(run), world
 
 
@@ -109,7 +111,7 @@ def test_evaluate_depth_and_pose_of_a_checkpoint(tiny_run):
 def test_cli_writes_json_and_reads_it_back(tiny_run, monkeypatch, capsys):
     import epipolar_sfm.eval_depth as ed
     import epipolar_sfm.eval_pose as ep
-    from epipolar_sfm.train import load_checkpoint
+    from epipolar_sfm.inference import load_checkpoint
     run, world = tiny_run
     sha = load_checkpoint(run).sha
     assert cli_eval_depth([str(run), "--data", str(world), "--no-progress"]) == 0
@@ -158,7 +160,7 @@ def reference_predictions(model, frames, select) -> dict:
     resized with INTER_AREA, as evaluate_depth feeds the net; so predict_depth itself resizes nothing); a 2-view net
     gets the previous frame, the next one for the first frame."""
     import cv2
-    from epipolar_sfm.train import predict_depth
+    from epipolar_sfm.inference import predict_depth
     H, W = model.size
     assert model.n_views == 2
 
@@ -253,7 +255,10 @@ def check_against(r, ref, cap=None) -> float:
 def tiny_ckpt(tmp_path_factory):
     "An untrained 2-view checkpoint (width 0.125, 64x208), made without training."
     torch = pytest.importorskip("torch")
-    from epipolar_sfm.train import Nets, TrainConfig, load_checkpoint, save_checkpoint
+    from epipolar_sfm.nets import Nets
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.inference import load_checkpoint
+    from epipolar_sfm.checkpoints import save_checkpoint
     torch.manual_seed(0)
     cfg = TrainConfig(data="unused", net={"width": 0.125}, size=(64, 208))
     dn, pn = cfg.variant_spec().net.build()
@@ -391,7 +396,7 @@ def test_frame_folder_errors_say_what_is_expected(tiny_ckpt, own_folder, tmp_pat
     for k in range(3): cv2.imwrite(str(plain / f"{k:04d}.png"), np.zeros((8, 8, 3), np.uint8))
     with pytest.raises(ValueError, match=r"some_folder: no depth/ ground truth beside the frames \(expected depth/<frame name>\.png"):
         evaluate_depth(model, plain)
-    from epipolar_sfm.cli import main
+    from epipolar_sfm.studies.cli import main
     assert main(["eval-depth", str(ckpt), "--data", str(plain), "--no-progress"]) == 1   # was: "some_folder is a folder folder"
     err = capsys.readouterr().err
     assert err.strip() == (f"epipolar-sfm eval-depth: {plain}: no depth/ ground truth beside the frames "

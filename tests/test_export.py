@@ -21,7 +21,9 @@ def _env():
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     "A run folder with the checkpoint of an untrained narrow `final` (2-view depth net) at 64x208."
-    from epipolar_sfm.train import Nets, TrainConfig, save_checkpoint
+    from epipolar_sfm.nets import Nets
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.checkpoints import save_checkpoint
     root = tmp_path_factory.mktemp("run")
     cfg = TrainConfig(data="x", size=(64, 208), net={"width": 0.125}, out=str(root))
     torch.manual_seed(0)
@@ -37,7 +39,7 @@ def _export(*args):
 def test_onnx_depth_on_real_frames_is_predict_depth(run, tmp_path):
     from epipolar_sfm.export import depth_at, image_input, run_onnx
     from epipolar_sfm.kitti import read_image
-    from epipolar_sfm.train import load_checkpoint, predict_depth
+    from epipolar_sfm.inference import load_checkpoint, predict_depth
     r = _export(run, "--format", "onnx", "--out", tmp_path / "depth.onnx")
     assert r.returncode == 0, r.stderr
     print(r.stdout.strip())

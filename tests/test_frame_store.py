@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from epipolar_sfm.cli import main
+from epipolar_sfm.studies.cli import main
 from epipolar_sfm.core import atomic_write_bytes
 from epipolar_sfm.data import KittiRaw, SnippetDataset, collate_snippets, frame_store_dir, make_raw_tree, write_frame_store
 

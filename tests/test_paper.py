@@ -12,7 +12,8 @@ import pytest
 from epipolar_sfm.core import repo_root
 from epipolar_sfm.paper import (DEVIATIONS, PAPER_VARIANTS, Deviation, Flag, Measure, deviations_markdown, flag_problems,
                                 measure_problems, paper_commands, paper_latex, paper_settings, quote_problems, read_measure)
-from epipolar_sfm.train import TrainConfig, config_from_args
+from epipolar_sfm.config import TrainConfig
+from epipolar_sfm.trainer import config_from_args
 
 
 def _resolved(cfg: TrainConfig, f: Flag):

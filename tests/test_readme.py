@@ -19,7 +19,7 @@ def test_readme_states_exactly_two_setup_commands():
     later = _shell_blocks(text[text.index("\n## ", start + 1):])
     assert later, "the user guide's recipes (KITTI, own frames) follow the setup commands"
     for b in later:                              # they use commands that exist
-        from epipolar_sfm.cli import COMMANDS
+        from epipolar_sfm.studies.cli import COMMANDS
         for cmd in re.findall(r"epipolar-sfm ([a-z-]+)", b): assert cmd in COMMANDS, cmd
 
 

@@ -51,7 +51,7 @@ def own_frames_run(tmp_path_factory):
             argv += ["--net", "width=0.125", "--workers", "0", "--no-progress", "--tensorboard", "off"]
         if argv[0] == "eval-depth":
             k = argv.index("--frames"); argv[k + 1] = "25-29"
-        r = subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *argv], cwd=tmp_path, capture_output=True, text=True,
+        r = subprocess.run([sys.executable, "-m", "epipolar_sfm.studies.cli", *argv], cwd=tmp_path, capture_output=True, text=True,
                            timeout=600)
         assert r.returncode == 0, (line, r.stdout[-2000:], r.stderr[-2000:])
         outs.append(r.stdout + r.stderr)
@@ -77,7 +77,7 @@ def refine_recipe() -> list:
 
 
 def _cli(argv, cwd):
-    r = subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *argv], cwd=cwd, capture_output=True, text=True, timeout=600)
+    r = subprocess.run([sys.executable, "-m", "epipolar_sfm.studies.cli", *argv], cwd=cwd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, (argv, r.stdout[-2000:], r.stderr[-2000:])
     return r.stdout + r.stderr
 

@@ -53,7 +53,7 @@ class _Parsed(Exception):
 
 
 def test_the_kitti_recipe_parses_as_written(monkeypatch):
-    from epipolar_sfm import cli
+    from epipolar_sfm.studies import cli
     parse = argparse.ArgumentParser.parse_args
     def parse_and_stop(self, args=None, namespace=None): raise _Parsed(parse(self, args, namespace))
     monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_and_stop)
@@ -83,7 +83,7 @@ def test_the_kitti_recipe_runs_as_written(tmp_path):
         if sub == "tables": argv += ["--sequences", "06"]
         if sub == "prepare": argv += ["--no-progress"]
         argv += SMOKE.get(sub, [])
-        r = subprocess.run([sys.executable, "-m", "epipolar_sfm.cli", *argv[1:]], cwd=tmp_path, env=env,
+        r = subprocess.run([sys.executable, "-m", "epipolar_sfm.studies.cli", *argv[1:]], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, f"{c}\n{r.stdout[-1500:]}\n{r.stderr[-1500:]}"
         assert "Traceback" not in r.stderr, r.stderr[-1500:]

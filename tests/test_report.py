@@ -46,8 +46,8 @@ def _markdown_outputs(nb: Path) -> list:
 
 
 def test_report_tables_are_what_its_code_renders_from_results():
-    from epipolar_sfm import report
-    shown = _markdown_outputs(ROOT / "nbs" / "15_report.ipynb")
+    from epipolar_sfm.studies import report
+    shown = _markdown_outputs(ROOT / "nbs" / "45_report.ipynb")
     assert report.claim_markdown() in shown, "the report's claim table is not what claim_table renders from results/"
     assert report.provenance_markdown() in shown, "the report's provenance table is not what meta.json says"
     for f in report.studies():
@@ -56,7 +56,7 @@ def test_report_tables_are_what_its_code_renders_from_results():
 
 
 def test_readme_tables_are_what_the_report_renders():
-    from epipolar_sfm import report
+    from epipolar_sfm.studies import report
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     index = _markdown_outputs(ROOT / "nbs" / "index.ipynb")
     for name, md in (("status", report.status_markdown()), ("demo", report.demo_markdown())):
@@ -66,7 +66,7 @@ def test_readme_tables_are_what_the_report_renders():
 
 def test_committed_study_tables_are_what_the_report_renders():
     "Each study's ablation_table.md + claims.md (or real_table.md) in results/ is the report's rendering of its CSVs."
-    from epipolar_sfm import report
+    from epipolar_sfm.studies import report
     for f in report.studies():
         committed = "".join((f / x).read_text(encoding="utf-8") + ("\n" if x == "ablation_table.md" and (f / "claims.md").exists() else "")
                             for x in ("ablation_table.md", "claims.md", "real_table.md") if (f / x).exists())
@@ -78,4 +78,4 @@ def test_readme_is_a_front_page():
     lines = text.splitlines()
     assert len(lines) <= 230, f"README.md has {len(lines)} lines: results belong in the report"
     first = "\n".join(lines[:60])
-    assert "reproduced" in first.lower() and "not measurable" in first.lower() and "15_report" in text
+    assert "reproduced" in first.lower() and "not measurable" in first.lower() and "45_report" in text

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from epipolar_sfm.tables import (REPORTED, check_latex_tabular, depth_table, make_tiny_runs, pose_table, run_budget,
+from epipolar_sfm.studies.tables import (REPORTED, check_latex_tabular, depth_table, make_tiny_runs, pose_table, run_budget,
                                  run_config, train_command)
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -110,7 +110,7 @@ def test_a_missing_run_folder_is_named(tiny, tmp_path):
 
 def test_other_bad_input(tiny, tmp_path, capsys):
     "Through `epipolar-sfm`'s entry point in this process (the subprocess path is tested above): one line naming the problem."
-    from epipolar_sfm.cli import main
+    from epipolar_sfm.studies.cli import main
 
     def cli(*args):
         rc = main(["tables", *map(str, args)])

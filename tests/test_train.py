@@ -50,7 +50,8 @@ def _cfg(world, out, **kw):
 def _script(cfg: dict, dump: bool = False) -> str:
     return textwrap.dedent(f"""
         import json, os, torch
-        from epipolar_sfm.train import TrainConfig, train
+        from epipolar_sfm.config import TrainConfig
+        from epipolar_sfm.trainer import train
         torch.set_num_threads(1)
         run, nets = train(TrainConfig.from_dict(json.loads({json.dumps(json.dumps(cfg))})), return_nets=True)
         if {dump}:
@@ -63,7 +64,7 @@ def _env():
 
 
 def _weights(run):
-    from epipolar_sfm.train import read_checkpoint
+    from epipolar_sfm.checkpoints import read_checkpoint
     ck = read_checkpoint(Path(run) / "checkpoints" / "last.pt")
     return ck, {f"{n}.{k}": v for n in ("depth_net", "pose_net") for k, v in ck[n].items()}
 
@@ -128,11 +129,13 @@ def test_ddp_two_processes_match_one(world, tmp_path):
 
 @pytest.mark.skipif(fixture("kitti_odometry") is None, reason="shared KITTI fixture absent")
 def test_predict_on_kitti_frames(world, tmp_path):
-    from epipolar_sfm.train import TrainConfig, cli_predict, train
+    from epipolar_sfm.config import TrainConfig
+    from epipolar_sfm.inference import cli_predict
+    from epipolar_sfm.trainer import train
     run = train(TrainConfig.from_dict(_cfg(world, tmp_path / "run", steps=2)))
     frames = sorted(fixture("kitti_odometry").rglob("image_0/*.png"))[:2]
     out = tmp_path / "pred"
-    r = subprocess.run([sys.executable, "-c", "import sys; from epipolar_sfm.train import cli_predict; sys.exit(cli_predict(sys.argv[1:]))",
+    r = subprocess.run([sys.executable, "-c", "import sys; from epipolar_sfm.inference import cli_predict; sys.exit(cli_predict(sys.argv[1:]))",
                         str(run), *map(str, frames), "--out", str(out), "--no-progress"], env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     for f in frames:
