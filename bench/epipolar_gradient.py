@@ -13,7 +13,7 @@ pose toward the five-point pose. Measured at the initial weights and after train
 
 The default trains `final` as the CPU presets do (208x64, width 0.25, Adam 1e-3, batch 4, 1 thread) on a synthetic
 world of one 60-frame sequence with moving cars, in runs/epipolar-gradient/, and writes
-results/epipolar-gradient/gradient.json and meta.json (nbs/09_losses renders the table).
+results/epipolar-gradient/gradient.json and meta.json (nbs/17_losses renders the table).
 
 Measured (the default command, seed 0, 2.4 minutes on a 2-core AMD EPYC, 1 thread; after 300 steps): at the paper's
 scale the weight adds 0.0052 to the photometric term's gradient norm of 0.364 on the pose net (1.4%) and 0.16% on the
@@ -157,7 +157,8 @@ def measure(nets, batches, lc, scales=()) -> dict:
 
 
 def make_world(root: Path, frames: int, seed: int) -> Path:
-    from epipolar_sfm.data import KittiOdometry, build_cache
+    from epipolar_sfm.data import KittiOdometry
+    from epipolar_sfm.prepare import build_cache
     from epipolar_sfm.synthetic import make_synthetic_dataset
     make_synthetic_dataset(root, n_sequences=1, n_frames=frames, size=SIZE, seed=seed, progress=False)
     for seq in KittiOdometry(root).sequences:
@@ -168,7 +169,7 @@ def make_world(root: Path, frames: int, seed: int) -> Path:
 def main(argv=None):
     here = Path(__file__).resolve().parent
     sys.path.insert(0, str(here.parent))
-    from epipolar_sfm.studies.ablation import machine_info
+    from epipolar_sfm.studies.provenance import machine_info
     from epipolar_sfm.data import collate_snippets
     from epipolar_sfm.nets import Nets
     from epipolar_sfm.config import TrainConfig

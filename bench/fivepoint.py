@@ -2,8 +2,8 @@
 
     python bench/fivepoint.py                 # speed: cache build (1, 2 workers) vs a naive loop; bad-pair times
                                               # (--resolutions: also 613x185 and 1226x370; --spawn; --repeat N)
-    python bench/fivepoint.py --accuracy      # accuracy: OpenCV estimator x threshold x resolution (cv2 + numpy only,
-                                              # so it also runs in a venv with another OpenCV: /work/venv-cv5/bin/python)
+    python bench/fivepoint.py --accuracy      # accuracy: OpenCV estimator x threshold x resolution (OpenCV's calls
+                                              # directly: run it in a venv with another OpenCV to compare versions)
     python bench/fivepoint.py --choose-size   # which resolution to estimate E at: accuracy against the true poses
                                               # (odometry slice, strides 1 and 3) and pairs/s, one process, per width
     python bench/fivepoint.py --stress        # count OpenCV exceptions over many pairs (offsets up to +-5), RANSAC and MAGSAC
@@ -23,6 +23,12 @@ import cv2
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from epipolar_sfm.essential_cache import odometry_intrinsics  # noqa: E402
+from epipolar_sfm.fivepoint import resize_gray, scale_K  # noqa: E402
+from epipolar_sfm.geometry import rotation_error, translation_direction_error  # noqa: E402
+from epipolar_sfm.kitti import read_poses  # noqa: E402
+
 FIX = Path(os.environ.get("EPIPOLAR_SFM_SHARED", HERE.parent.parent / "shared")) / "fixtures" / "kitti_odometry"
 SEQ = FIX / "sequences" / "06"
 SIZE = (128, 416)
@@ -31,28 +37,12 @@ SIZE = (128, 416)
 def load_fixture():
     if not SEQ.is_dir(): sys.exit(f"fixture not found: {SEQ}")
     frames = sorted((SEQ / "image_0").glob("*.png"))
-    P0 = np.array([float(x) for x in (SEQ / "calib.txt").read_text().splitlines()[0].split()[1:]]).reshape(3, 4)
-    P = np.loadtxt(FIX / "poses" / "06.txt").reshape(-1, 3, 4)
-    P = np.concatenate([P, np.tile([[[0, 0, 0, 1.0]]], (len(P), 1, 1))], 1)
-    return frames, np.ascontiguousarray(P0[:, :3]), P   # contiguous: OpenCV 4.13 USAC returns no E for a strided K
+    return frames, odometry_intrinsics(SEQ, "image_0"), read_poses(FIX / "poses" / "06.txt")
 
 
-def scaled_K(K, old_hw, new_hw):
-    "Same formula as epipolar_sfm.geometry.resize_intrinsics (half-pixel), in numpy, for the OpenCV-only modes."
-    if new_hw is None: return K
-    sy, sx = new_hw[0] / old_hw[0], new_hw[1] / old_hw[1]
-    K = K.copy(); K[0] *= sx; K[1] *= sy; K[2] = [0, 0, 1]
-    K[0, 2] += 0.5 * (sx - 1); K[1, 2] += 0.5 * (sy - 1)
-    return K
-
-
-def read(f, size):
-    g = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-    return g if size is None else cv2.resize(g, (size[1], size[0]), interpolation=cv2.INTER_AREA)
-
-
-def rot_err(R1, R2): return np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1) / 2, -1, 1)))
-def dir_err(a, b): return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+def read(f, size): return resize_gray(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), size)
+def rot_err(R1, R2): return np.degrees(rotation_error(R1, R2))
+def dir_err(a, b): return np.degrees(translation_direction_error(a, b))
 
 
 def bf_match(d1, d2, ratio=0.8, mutual=False):
@@ -74,12 +64,12 @@ def naive_pair(ft, fs, K, size, sift):
 
 
 def speed(args):
-    sys.path.insert(0, str(HERE.parent))
-    from epipolar_sfm.fivepoint import build_essential_cache, snippet_pairs, estimate_essential
+    from epipolar_sfm.essential_cache import build_essential_cache, snippet_pairs
+    from epipolar_sfm.fivepoint import estimate_essential
     frames, K0, P = load_fixture()
     frames = frames * args.repeat if args.repeat > 1 else frames
     pairs = [(t, s) for t, s in snippet_pairs(len(frames), (-1, 1)) if abs(t - s) == 1]
-    K = scaled_K(K0, (370, 1226), SIZE)
+    K = scale_K(K0, (370, 1226), SIZE)
     rows = []
     cv2.setNumThreads(1)
     sift = cv2.SIFT_create()
@@ -140,7 +130,7 @@ def accuracy(args):
     print(f"{'resolution':11s} {'mutual':6s} {'method':7s} {'thr':>4s} | {'rot med':>7s} {'rot max':>7s} | "
           f"{'tdir med':>8s} {'mean':>6s} {'max':>6s} | {'fails':>5s} {'ms/est':>6s}")
     for size in (SIZE, (185, 613), None):
-        K = scaled_K(K0, (370, 1226), size)
+        K = scale_K(K0, (370, 1226), size)
         feats = []
         for f in frames:
             kp, d = sift.detectAndCompute(read(f, size), None)
@@ -174,7 +164,7 @@ def stress(args):
     sift = cv2.SIFT_create()
     print(f"OpenCV {cv2.__version__}: OpenCV exceptions over all pairs with |t - s| <= 5")
     for size in (SIZE, None):
-        K = scaled_K(K0, (370, 1226), size)
+        K = scale_K(K0, (370, 1226), size)
         feats = [sift.detectAndCompute(read(f, size), None) for f in frames]
         feats = [(np.float64([k.pt for k in kp]), d) for kp, d in feats]
         pairs = [(t, t + o) for t in range(len(frames)) for o in range(-5, 6) if o and 0 <= t + o < len(frames)]
@@ -197,7 +187,6 @@ def stress(args):
 
 def choose_size(args):
     "Accuracy (median rotation / translation-direction error vs ground truth) and pairs/s at several widths."
-    sys.path.insert(0, str(HERE.parent))
     from epipolar_sfm.fivepoint import estimate_essential
     frames, K0, P = load_fixture()
     imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in frames]

@@ -72,7 +72,7 @@ def study_constant(folder: Path) -> float | None:
 
 def score(folder: Path, work: Path, choices: bool = False, command: str | None = None) -> dict:
     "Score one study and write its geometry.json; returns what it wrote."
-    from epipolar_sfm.studies.ablation import machine_info
+    from epipolar_sfm.studies.provenance import machine_info
     from epipolar_sfm.core import atomic_write_text
     from epipolar_sfm.moving import GEOMETRY_JSON, GEOMETRY_ROW, geometry_scores
     t0 = time.time()

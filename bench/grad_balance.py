@@ -7,7 +7,7 @@ weights of a seed, on a few batches of a training world. Prints a table (one row
 
 Measured (synthetic world 0 of synthetic-cpu-claims, seed 0, 208x64, width 0.25, first batch):
 final 0.592 / 8.58 / 6.86, first-order 0.592 / 2.23 / 6.86, final+ (tau 0.05) 0.679 / 8.58 / 6.86: at the start the
-data term is 12-15 times smaller than the regularisers in `final` (see nbs/09_losses, the final+ diagnosis).
+data term is 12-15 times smaller than the regularisers in `final` (see nbs/17_losses, the final+ diagnosis).
 """
 from __future__ import annotations
 

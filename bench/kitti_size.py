@@ -41,7 +41,7 @@ real KITTI tree (calibration and poses copied), so that every stage runs on real
 the largest single process, `getrusage(RUSAGE_CHILDREN).ru_maxrss` of a wrapper), the disk it wrote (du, hard links
 once) and its cost per unit of work:
   fabricate         the tree itself, per frame linked
-  prepare           `prepare RAW --split eigen_zhou_train --eigen-gt` (`data.cli_prepare`, its functions timed:
+  prepare           `prepare RAW --split eigen_zhou_train --eigen-gt` (`prepare.cli_prepare`, its functions timed:
                     prepare:motion per frame, prepare:fivepoint per pair, prepare:footage per sequence, prepare:store
                     per frame, prepare:eigen_gt per test image), per pair
   index             the training and validation datasets as `train` builds them (`train.build_datasets`), per snippet
@@ -68,6 +68,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -95,7 +96,7 @@ MIN_DRIVE_FRAMES, MIN_ODOMETRY_FRAMES = 8, 10
 CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
 STAGES = ("fabricate", "prepare", "index", "loader", "train", "eval_depth", "prepare_odometry", "eval_pose")
 COLUMNS = ("stage", "fraction", "units", "wall_s", "peak_rss_mb", "disk_mb", "per_unit_s", "unit", "work_s",
-           "startup_s", "max_proc_rss_mb", "load_start", "load_end", "note")
+           "startup_s", "max_proc_rss_mb", "cpu_s", "cpu_per_unit_s", "load_start", "load_end", "note")
 GROWTH_FLAG = 1.3
 MANIFEST = "kitti_size.json"
 
@@ -387,12 +388,13 @@ def du_if_copied(out: Path) -> int:
 # ------------------------------------------------------------------------------------------------------ measurement
 _WRAP = ("import json, resource, subprocess, sys\n"
          "r = subprocess.run(sys.argv[2:]).returncode\n"
-         "open(sys.argv[1], 'w').write(json.dumps({'maxrss_kb': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))\n"
+         "u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+         "open(sys.argv[1], 'w').write(json.dumps({'maxrss_kb': u.ru_maxrss, 'cpu_s': u.ru_utime + u.ru_stime}))\n"
          "sys.exit(r)\n")
 
 _PREPARE = r'''
 import json, sys, time
-import epipolar_sfm.data as d
+import epipolar_sfm.prepare as d              # the stages prepare_sequence calls, timed where it looks them up
 T = {}
 def timed(name, fn, count=None):
     def w(*a, **k):
@@ -402,7 +404,9 @@ def timed(name, fn, count=None):
             s = T.setdefault(name, {"s": 0.0, "cpu": 0.0, "worker_cpu": 0.0, "calls": 0, "units": 0})
             s["s"] += time.perf_counter() - t0; s["cpu"] += time.process_time() - c0; s["calls"] += 1
             st = getattr(locals().get("out"), "stats", None)
-            if isinstance(st, dict): s["worker_cpu"] += float(st.get("cpu_seconds") or 0.0)
+            if isinstance(st, dict):
+                s["worker_cpu"] += float(st.get("cpu_seconds") or 0.0)
+                for k in ("n_computed", "n_resumed", "units_computed", "n_units"): s[k] = s.get(k, 0) + int(st.get(k) or 0)
             if count is not None:
                 try: s["units"] += count(a, locals().get("out"))
                 except Exception: pass
@@ -466,6 +470,21 @@ def _tree_rss(p) -> int:
         return 0
 
 
+def _tree_cpu(p) -> float:
+    """CPU seconds (user + system) of process `p` and its descendants so far: each live process's own time and that of
+    the children it has reaped (so that the workers of a pool that already ended still count, once)."""
+    try:
+        import psutil
+        proc = psutil.Process(p.pid)
+        total = 0.0
+        for q in [proc, *proc.children(recursive=True)]:
+            with contextlib.suppress(psutil.Error):
+                t = q.cpu_times(); total += t.user + t.system + t.children_user + t.children_system
+        return total
+    except Exception:
+        return float("nan")
+
+
 def run_stage(cmd: list, log: Path, env: dict | None = None) -> dict:
     """Run `cmd` (a wrapper records its children's largest RSS), its output saved to `log` line by line with the seconds
     since the start; {'rc', 'wall_s', 'peak_rss_mb' (tree, polled), 'max_proc_rss_mb', 'lines': [(s, text)]}."""
@@ -486,14 +505,16 @@ def run_stage(cmd: list, log: Path, env: dict | None = None) -> dict:
                 lines.append((s, line.rstrip("\n")))
                 f.write(f"[{s:8.2f}] {line}"); f.flush()
         th = threading.Thread(target=pump, daemon=True); th.start()
-        peak = 0
+        peak, cpu_polled = 0, 0.0
         while p.poll() is None:
-            peak = max(peak, _tree_rss(p)); time.sleep(0.2)
+            peak = max(peak, _tree_rss(p)); cpu_polled = max(cpu_polled, _tree_cpu(p)); time.sleep(0.2)
         th.join(timeout=30)
     wall = time.perf_counter() - t0
-    try: maxrss = json.loads(rus.read_text())["maxrss_kb"] / 1024
-    except (OSError, ValueError, KeyError): maxrss = float("nan")
-    return dict(rc=p.returncode, wall_s=wall, peak_rss_mb=peak / 2**20 if peak else maxrss, max_proc_rss_mb=maxrss, lines=lines)
+    try: ru = json.loads(rus.read_text()); maxrss, cpu = ru["maxrss_kb"] / 1024, float(ru.get("cpu_s", "nan"))
+    except (OSError, ValueError, KeyError): maxrss = cpu = float("nan")
+    cpu = max(cpu, cpu_polled) if math.isfinite(cpu) else cpu_polled      # rusage misses a forkserver's workers
+    return dict(rc=p.returncode, wall_s=wall, peak_rss_mb=peak / 2**20 if peak else maxrss, max_proc_rss_mb=maxrss,
+                cpu_s=cpu, lines=lines)
 
 
 def _json_line(lines) -> dict:
@@ -547,11 +568,54 @@ def _cli(*args) -> list: return [sys.executable, "-m", "epipolar_sfm.studies.cli
 
 def _row(stage, fraction, units, unit, r, disk_bytes=0.0, work_s=None, startup_s=None, note="", load0=""):
     work = r["wall_s"] if work_s is None else work_s
+    cpu = r.get("cpu_s", float("nan"))
+    cpu_ok = isinstance(cpu, float) and math.isfinite(cpu) and units
     return dict(stage=stage, fraction=fraction, units=units, wall_s=round(r["wall_s"], 2),
+                cpu_s=round(cpu, 2) if cpu_ok else "", cpu_per_unit_s=round(cpu / units, 5) if cpu_ok else "",
                 peak_rss_mb=round(r["peak_rss_mb"], 1), disk_mb=round(disk_bytes / 2**20, 2),
                 per_unit_s=round(work / units, 5) if units else float("nan"), unit=unit, work_s=round(work, 2),
                 startup_s="" if startup_s is None else round(startup_s, 2), max_proc_rss_mb=round(r["max_proc_rss_mb"], 1),
                 load_start=load0, load_end=_load(), note=note)
+
+
+def interruption(a, fraction: float, raw: Path, logs: Path, save, full_cpu: float | None) -> None:
+    """`prepare` killed (SIGKILL to its whole process group, as a power cut would) after `a.interrupt_after` seconds,
+    then run again to the end. Counts the five-point chunks finished on disk at the kill and the ones the rerun read
+    back (a finished chunk computed again would be a bug), and the CPU the interruption cost: both runs' CPU less the
+    uninterrupted run's (`full_cpu`): the chunks that were in flight."""
+    import signal as _signal
+    clean_prepared(raw)
+    timers = logs / "prepare_killed.timers.json"
+    cmd = [sys.executable, "-c", _PREPARE, timers, raw, "--split", "eigen_zhou_train", "--eigen-gt", "--no-progress",
+           "--size", *a.size, *(["--workers", a.workers] if a.workers is not None else [])]
+    log = logs / "prepare_killed.log"
+    with open(log, "w") as f:
+        p = subprocess.Popen(list(map(str, cmd)), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        t0 = time.perf_counter(); cpu1 = 0.0
+        while p.poll() is None and time.perf_counter() - t0 < a.interrupt_after:
+            cpu1 = max(cpu1, _tree_cpu(p)); time.sleep(1.0)
+        if p.poll() is not None:
+            print(f"[{tag(fraction)}] prepare finished within {a.interrupt_after:g} s: nothing to interrupt"); return
+        cpu1 = max(cpu1, _tree_cpu(p))
+        os.killpg(p.pid, _signal.SIGKILL); p.wait()
+    killed_at = time.perf_counter() - t0
+    done_caches = len(list(raw.rglob("essential_*.npz")))
+    chunks = sorted(str(c) for c in raw.rglob("essential_*.parts/chunk_*.npz"))
+    l0 = _load()
+    r = run_stage(cmd, logs / "prepare_resumed.log")
+    if r["rc"]: print(f"[{tag(fraction)}] the rerun failed: see {logs / 'prepare_resumed.log'}"); return
+    T = json.loads(timers.read_text()) if timers.is_file() else {}
+    b = T.get("build_cache", {})
+    units, computed, n_units = b.get("units", 0), b.get("units_computed", 0), b.get("n_units", 0)
+    reread = n_units - computed                                   # chunk units the rerun found finished
+    lost = (cpu1 + r["cpu_s"] - full_cpu) if full_cpu else float("nan")
+    note = (f"killed at {killed_at:.0f} s ({cpu1:.0f} CPU s): {done_caches} caches complete, {len(chunks)} chunks of the "
+            f"interrupted sequence(s) on disk; the rerun read back {reread} finished units and computed {computed} of "
+            f"{n_units}; both runs' CPU {cpu1 + r['cpu_s']:.0f} s against {full_cpu or float('nan'):.0f} s uninterrupted")
+    save(_row("prepare:resume", fraction, len(chunks), "chunk on disk", r, note=note + f"; lost {lost:.0f} CPU s", load0=l0)
+         | dict(cpu_per_unit_s=""))                           # not a cost per unit of work: no growth flag
+    print(f"[{tag(fraction)}] {note}")
 
 
 def measure_fraction(a, fraction: float, save) -> None:
@@ -602,6 +666,8 @@ def measure_fraction(a, fraction: float, save) -> None:
         if est: note += f"; estimate at {est[0]:.1f} s: {est[1][:160]!r}"
         save(_row("prepare", fraction, pairs, "pair", r, disk, note=note, load0=l0))
         (work / "prepare.incomplete").unlink()
+        if a.interrupt_after:
+            interruption(a, fraction, raw, logs, save, r.get("cpu_s"))
         g = lambda k: T.get(k, {})
         motion_s, frames = g("motion").get("s", 0.0), g("store").get("units", 0)
         parts = [("prepare:motion", frames, "frame", motion_s), ("prepare:fivepoint", pairs, "pair", g("build_cache").get("s", 0.0) - motion_s),
@@ -616,7 +682,8 @@ def measure_fraction(a, fraction: float, save) -> None:
         for name, n, unit, s in parts:
             extra = f"; resized frames {store_bytes / max(frames, 1) / 1024:.0f} KB each" if name == "prepare:store" else ""
             if name in cpu: extra += f"; {cpu[name]:.1f} CPU s ({cpu[name] / max(n, 1):.4f} per {unit})"
-            save(_row(name, fraction, n, unit, dict(r, wall_s=s), disk_bytes=store_bytes if name == "prepare:store" else 0,
+            save(_row(name, fraction, n, unit, dict(r, wall_s=s, cpu_s=float(cpu.get(name, float("nan")))),
+                      disk_bytes=store_bytes if name == "prepare:store" else 0,
                       work_s=s, note=f"part of prepare ({100 * s / max(r['wall_s'], 1e-9):.0f}% of its wall time){extra}", load0=l0))
 
     if "index" in a.stages:
@@ -698,9 +765,16 @@ def measure_fraction(a, fraction: float, save) -> None:
                           load0=l0))
 
 
+_CPU_NOTE = re.compile(r"; ([0-9.]+) CPU s \(([0-9.]+) per ")
+
 def read_rows(path: Path) -> list:
+    "The rows of stages.csv; a prepare part measured before the CPU columns existed takes its CPU from its note."
     if not path.is_file(): return []
-    with open(path, newline="") as f: return list(csv.DictReader(f))
+    with open(path, newline="") as f: rows = list(csv.DictReader(f))
+    for r in rows:
+        m = _CPU_NOTE.search(r.get("note") or "")
+        if not r.get("cpu_per_unit_s") and m: r["cpu_s"], r["cpu_per_unit_s"] = m.group(1), m.group(2)
+    return rows
 
 
 def write_rows(path: Path, rows: list):
@@ -713,18 +787,26 @@ def write_rows(path: Path, rows: list):
     atomic_write_text(path, buf.getvalue())
 
 
-def growth_flags(rows: list) -> list:
-    "[(stage, smallest fraction, largest, ratio of cost per unit)] over the stages measured at two or more fractions."
+def _per_unit(rows: list, column: str) -> dict:
     by = {}
     for r in rows:
-        with contextlib.suppress(ValueError, TypeError):
-            v = float(r["per_unit_s"])
+        with contextlib.suppress(ValueError, TypeError, KeyError):
+            v = float(r[column])
             if math.isfinite(v) and v > 0: by.setdefault(r["stage"], {})[float(r["fraction"])] = v
+    return by
+
+def growth_flags(rows: list) -> list:
+    """[(stage, smallest fraction, largest, ratio of cost per unit, basis)] over the stages measured at two or more
+    fractions. The basis is CPU seconds per unit where both ends have them (the processes' own CPU time, which other
+    work on a shared machine does not inflate), else wall seconds per unit."""
+    wall, cpu = _per_unit(rows, "per_unit_s"), _per_unit(rows, "cpu_per_unit_s")
     out = []
-    for s, d in by.items():
-        if len(d) < 2: continue
+    for s, d in wall.items():
+        if len(d) < 2 or s.endswith(":resume"): continue      # the resume row is an experiment, not a cost per unit
         lo, hi = min(d), max(d)
-        out.append((s, lo, hi, d[hi] / d[lo]))
+        c = cpu.get(s, {})
+        if lo in c and hi in c: out.append((s, lo, hi, c[hi] / c[lo], "cpu"))
+        else: out.append((s, lo, hi, d[hi] / d[lo], "wall"))
     return out
 
 
@@ -732,27 +814,30 @@ def plot(rows: list, path: Path, flags: list):
     "cost.png: seconds per unit of work (left) and peak RSS (right) of each stage against the fraction (log x)."
     import matplotlib; matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    flagged = {s: g for s, _, _, g in flags if g > GROWTH_FLAG}
+    flagged = {s: g for s, _, _, g, _ in flags if g > GROWTH_FLAG}
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw=dict(width_ratios=[3, 2]))
     stages = list(dict.fromkeys(r["stage"] for r in rows))
     colours, markers = plt.get_cmap("tab20").colors, "osD^v<>ph*X"
     num = lambda v: float(v) if v not in ("", None) else float("nan")
     for k, s in enumerate(stages):
-        mine = sorted((num(r["fraction"]), num(r["per_unit_s"]), num(r["peak_rss_mb"])) for r in rows if r["stage"] == s)
+        if s.endswith(":resume"): continue
+        mine = [r for r in rows if r["stage"] == s]
+        col = "cpu_per_unit_s" if all(num(r.get("cpu_per_unit_s")) > 0 for r in mine) else "per_unit_s"   # as the flags judge
+        mine = sorted((num(r["fraction"]), num(r[col]), num(r["peak_rss_mb"])) for r in mine)
         pts = [(f, y, m) for f, y, m in mine if math.isfinite(y) and y > 0]
         if not pts: continue
-        unit = next(r["unit"] for r in rows if r["stage"] == s)
+        unit = ("CPU s per " if col == "cpu_per_unit_s" else "s per ") + next(r["unit"] for r in rows if r["stage"] == s)
         x = [100 * f for f, _, _ in pts]
         kw = dict(color=colours[k % 20], marker=markers[k % len(markers)], ls="--" if ":" in s else "-",
                   lw=2.5 if s in flagged else 1.2)
-        ax.plot(x, [y for _, y, _ in pts], label=f"{s} (s per {unit})" + (f": x{flagged[s]:.2f}, GROWS" if s in flagged else ""), **kw)
+        ax.plot(x, [y for _, y, _ in pts], label=f"{s} ({unit})" + (f": x{flagged[s]:.2f}, GROWS" if s in flagged else ""), **kw)
         if ":" not in s: bx.plot(x, [m for _, _, m in pts], label=s, **kw)
     fr = sorted({100 * num(r["fraction"]) for r in rows} | {1, 5, 20, 100})
     for a_ in (ax, bx):
         a_.set_xscale("log"); a_.set_yscale("log"); a_.set_xlim(0.6, 160)
         a_.set_xticks(fr); a_.set_xticklabels([f"{f:g}%" for f in fr]); a_.minorticks_off()
         a_.set_xlabel("share of the full KITTI work (log)"); a_.grid(True, which="both", alpha=0.3)
-    ax.set_ylabel("seconds per unit of work (log)")
+    ax.set_ylabel("seconds per unit of work (log): CPU seconds where measured, else wall")
     ax.set_title(f"cost per unit of work (flat: the stage scales linearly; flagged above {GROWTH_FLAG}x)", fontsize=9)
     bx.set_ylabel("peak RSS of the stage's processes, MB (log)"); bx.set_title("memory", fontsize=9)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5)); bx.legend(fontsize=6, loc="best")
@@ -762,7 +847,7 @@ def plot(rows: list, path: Path, flags: list):
 
 
 def measure(a) -> int:
-    from epipolar_sfm.studies.ablation import write_meta
+    from epipolar_sfm.studies.provenance import write_meta
     results = Path(a.results)
     results.mkdir(parents=True, exist_ok=True)
     csv_path = results / "stages.csv"
@@ -779,17 +864,18 @@ def measure(a) -> int:
     if not a.replot:
         for f in a.fraction: measure_fraction(a, f, save)
     rows = read_rows(csv_path)
+    if rows: write_rows(csv_path, rows)      # in the columns of this version (CPU seconds of older rows from their notes)
     flags = growth_flags(rows)
-    for s, lo, hi, g in flags:
-        print(f"{'FLAG' if g > GROWTH_FLAG else 'ok  '} {s}: cost per unit x{g:.2f} from {tag(lo)} to {tag(hi)}")
+    for s, lo, hi, g, basis in flags:
+        print(f"{'FLAG' if g > GROWTH_FLAG else 'ok  '} {s}: {basis} cost per unit x{g:.2f} from {tag(lo)} to {tag(hi)}")
     if rows: plot(rows, results / "cost.png", flags)
     argv = " ".join(["bench/kitti_size.py", *sys.argv[1:]])
     base = dict(kind="kitti-size", fractions=sorted({float(r["fraction"]) for r in rows}),
                 settings=dict(size=list(a.size), width=a.width, batch=a.batch, train_steps=a.train_steps,
                               threads=a.threads, workers=a.workers, loader_workers=a.loader_workers,
                               root=a.root, odometry_root=a.odometry_root),
-                flags=[dict(stage=s, smallest=lo, largest=hi, growth=round(g, 3), flagged=g > GROWTH_FLAG)
-                       for s, lo, hi, g in flags])
+                flags=[dict(stage=s, smallest=lo, largest=hi, growth=round(g, 3), basis=basis, flagged=g > GROWTH_FLAG)
+                       for s, lo, hi, g, basis in flags])
     command = ("nice -n 15 python bench/kitti_size.py --measure --fraction "
                + " ".join(f"{f:g}" for f in base["fractions"]) + (f" --root {a.root}" if a.root else "")
                + (f" --odometry-root {a.odometry_root}" if a.odometry_root else ""))
@@ -829,6 +915,8 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=None, help="prepare's five-point processes (default: its own, all cores)")
     p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads of the train and eval stages (0: torch's default)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--interrupt-after", type=float, default=None, metavar="S",
+                   help="after the prepare stage, prepare again killed after S seconds and rerun: what the resume redoes")
     a = p.parse_args(argv)
     try:
         if a.frames is not None and a.drives is None: p.error("--frames: goes with --drives N")

@@ -25,8 +25,9 @@ from torch.utils.data import DataLoader
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 from epipolar_sfm.core import fixture  # noqa: E402
-from epipolar_sfm.data import (FrameFolder, KittiOdometry, SnippetDataset, build_cache, collate_snippets,  # noqa: E402
-                               fivepoint_size, write_frame_store)
+from epipolar_sfm.data import FrameFolder, KittiOdometry, SnippetDataset, collate_snippets  # noqa: E402
+from epipolar_sfm.frame_store import write_frame_store  # noqa: E402
+from epipolar_sfm.prepare import build_cache, fivepoint_size  # noqa: E402
 
 
 def bench(ds, workers, batches, batch_size):

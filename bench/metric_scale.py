@@ -1,5 +1,5 @@
-"""Metric depth from the camera's height, scored against ground truth (see nbs/14_metric.ipynb and the scalings of
-nbs/18_eval_depth.ipynb): every run is evaluated on the held-out frames with median scaling, no scaling, and
+"""Metric depth from the camera's height, scored against ground truth (see nbs/23_metric.ipynb and the scalings of
+nbs/30_eval_depth.ipynb): every run is evaluated on the held-out frames with median scaling, no scaling, and
 camera-height scaling (per frame, and the sequence-median variant) with the road plane's normal kept near each of:
 the down axis (within 20 degrees), the road normal measured for the mount (within --max-tilt), and the road normal
 that the direction of travel gives (metric.travel_axis of the run's pose net on the scored frames: within
@@ -37,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from epipolar_sfm.studies.ablation import PRESETS, write_meta
+from epipolar_sfm.studies.ablation import PRESETS
+from epipolar_sfm.studies.provenance import write_meta
 from epipolar_sfm.core import atomic_write_text
 from epipolar_sfm.data import FrameFolder, read_gt_depth
 from epipolar_sfm.eval_depth import METRICS, _frame_spec, evaluate_depth, select_frames
@@ -68,7 +69,9 @@ def road_profile(run: str, data: Path, frames, mount: dict, bands=np.linspace(0.
     to each frame's lidar), the median of pred * r / lidar per band of image rows (r = the frame's median ratio), and
     the tilt of the plane fitted to the prediction with the normal free (20 degrees) and the truth's."""
     import torch
-    from epipolar_sfm.eval_depth import load_model, predict_depth_batch, resize_depth, source_indices
+    from epipolar_sfm.eval_depth import load_model, predict_depth_batch
+    from epipolar_sfm.depth_metrics import resize_depth
+    from epipolar_sfm.inference import source_indices
     from epipolar_sfm.geometry import resize_intrinsics
     from epipolar_sfm.kitti import read_frames
     from epipolar_sfm.metric import backproject, camera_height_scale
@@ -194,7 +197,7 @@ def main(argv=None) -> int:
               f"{mount['height_min']:.3f}-{mount['height_max']:.3f}), normal {np.round(normal, 4).tolist()} "
               f"({mount['tilt_deg']:.2f} deg off the down axis)")
     elif a.camera_height_of_world:
-        from epipolar_sfm.synthetic import SyntheticStreet
+        from epipolar_sfm.street import SyntheticStreet
         h = float(SyntheticStreet(seed=a.camera_height_of_world[0], sequence=a.camera_height_of_world[1], n_frames=1).cam_h)
         print(f"synthetic world {a.camera_height_of_world}: camera height {h:.4f} m")
     else:

@@ -42,7 +42,7 @@ from types import SimpleNamespace
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from epipolar_sfm.studies.ablation import write_meta          # noqa: E402
+from epipolar_sfm.studies.provenance import write_meta        # noqa: E402
 from epipolar_sfm.core import atomic_path, fixture    # noqa: E402
 
 BUDGET = ["--net", "width=0.25", "--lr", "1e-3", "--workers", "0", "--no-progress"]
@@ -168,7 +168,7 @@ def follower_depth(run: Path, test: Path, K) -> float:
     ground truth (as eval-depth scales it), over its true depth: 1 is right; far above 1, the follower went to infinity."""
     import cv2
     import numpy as np
-    from epipolar_sfm.eval_depth import scale_and_clip
+    from epipolar_sfm.depth_metrics import scale_and_clip
     from epipolar_sfm.kitti import read_image
     from epipolar_sfm.inference import load_checkpoint, predict_depth
     m = load_checkpoint(run)

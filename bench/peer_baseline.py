@@ -25,8 +25,8 @@ that is measured faster (a 3-step probe), the loss in float32 (its geometry in b
 
 Evaluation (both models and the constant): the 38 snippets of the held-out world at the training size, the depth of
 the target, per-image median scaling over the pixels with true depth > 1e-3 (no cap: the trainer's `validate`
-protocol), `eval_depth.compute_depth_errors` per image, averaged over images. `depth_cv` is the mean over images of
-the predicted depth's std / mean: 0 for a constant map (the collapse); `disp_mean` the mean predicted 1 / depth
+protocol, `depth_metrics.scale_depth`), `depth_metrics.compute_depth_errors` per image, averaged over images.
+`depth_cv` is the mean over images of the predicted depth's std / mean: 0 for a constant map (the collapse); `disp_mean` the mean predicted 1 / depth
 (0.01 = the sigmoid saturated at DispNet's beta, 10.01 at alpha + beta).
 
 Each run writes `<runs>/<name>/result.json` (metrics, steps, wall time, curve of validations every --val-every steps);
@@ -115,28 +115,21 @@ def scaled_images(depth_fn, val_ds, batch_size=8, batch_input: bool = False):
     `moving` mask over those pixels, or None). Images with fewer than 10 such pixels are left out. `depth_fn` as in
     `evaluate`."""
     from epipolar_sfm.data import collate_snippets
+    from epipolar_sfm.depth_metrics import scale_depth
     for b in DataLoader(val_ds, batch_size=batch_size, shuffle=False, collate_fn=collate_snippets, num_workers=0):
         D = torch.ones_like(b["gt_depth"]) if depth_fn is None else depth_fn(b if batch_input else b["tgt"]).float()
         mvs = b["moving"] if "moving" in b else [None] * len(D)
         for g, p, mv in zip(b["gt_depth"], D, mvs):
-            m = g > 1e-3
-            if m.sum() < 10: continue
-            gm, pm = g[m].double().numpy(), p[m].double().numpy()
-            yield gm, pm * np.median(gm) / np.median(pm), p, None if mv is None else mv[m].numpy()
+            s = scale_depth(g.double().numpy(), p.double().numpy(), max_depth=None, clip=False, min_pixels=10)
+            if s is None: continue
+            yield s.gt_valid, s.pred_valid, p, None if mv is None else mv.numpy()[s.valid]
 
 
 @torch.no_grad()
 def evaluate(depth_fn, val_ds, batch_size=8, batch_input: bool = False) -> dict:
     """Depth metrics of `depth_fn(tgt (B,3,H,W) in [0,1]) -> depth (B,1,H,W)` on `val_ds` (None: constant depth);
     with `batch_input`, `depth_fn` gets the whole batch (for depth nets that also see the source frames)."""
-    try:
-        from epipolar_sfm.eval_depth import compute_depth_errors
-    except ImportError:                                     # a local copy of the same formulas
-        def compute_depth_errors(gt, pred):
-            t = np.maximum(gt / pred, pred / gt); d = gt - pred
-            return dict(abs_rel=np.mean(np.abs(d) / gt), sq_rel=np.mean(d ** 2 / gt), rmse=np.sqrt(np.mean(d ** 2)),
-                        rmse_log=np.sqrt(np.mean((np.log(gt) - np.log(pred)) ** 2)), a1=np.mean(t < 1.25),
-                        a2=np.mean(t < 1.25 ** 2), a3=np.mean(t < 1.25 ** 3))
+    from epipolar_sfm.depth_metrics import compute_depth_errors
     rows, cvs, disps = [], [], []
     for g, p, p_full, _ in scaled_images(depth_fn, val_ds, batch_size, batch_input):
         cvs.append(float(p_full.std() / p_full.mean())); disps.append(float((1 / p_full).mean()))

@@ -5,16 +5,16 @@ time of one pair goes.
     python bench/prepare.py --profile-only
 
 Data: the real KITTI odometry slice (shared/fixtures/kitti_odometry, sequence 06, 51 frames of 1226x370) taken as
-`--copies` sequences of an odometry tree, each built by `data.build_cache` with prepare's defaults: E estimated at
-most 832 pixels wide (`data.fivepoint_size`: 832x251), the pairs of the snippets that training at 416x128 takes
-(`data.snippet_plan`, motion measured first, outside the timing), symmetric pairs estimated once.
+`--copies` sequences of an odometry tree, each built by `prepare.build_cache` with prepare's defaults: E estimated at
+most 832 pixels wide (`prepare.fivepoint_size`: 832x251), the pairs of the snippets that training at 416x128 takes
+(`prepare.snippet_plan`, motion measured first, outside the timing), symmetric pairs estimated once.
 
-Paths, all through `fivepoint.build_essential_cache` with the same estimator (their caches are checked equal):
+Paths, all through `essential_cache.build_essential_cache` with the same estimator (their caches are checked equal):
   * per-pair:  `per_frame=False, chunk_size=1`: every pair detects SIFT on both of its frames;
   * per-chunk: `per_frame=False`: each chunk of neighbouring pairs detects its frames (a frame on a border twice);
   * per-frame: the default: every frame detected once, matched for each of its pairs;
   * per-chunk-gb, per-frame-gb: per-chunk and per-frame with workers that give freed memory back to the system
-    (glibc's default), where the workers keep it by default (`fivepoint._keep_freed_memory`).
+    (glibc's default), where the workers keep it by default (`cache_executor.keep_freed_memory`).
 
 Columns: wall seconds and pairs/s of the whole build (pools, reading, writing the cache), the SIFT detections it
 ran, `cpu s` (CPU seconds of the work, summed over the worker processes) and `pairs/cpu-s x2` (pairs per CPU second
@@ -39,10 +39,14 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+from epipolar_sfm import cache_executor  # noqa: E402
 from epipolar_sfm import fivepoint as fp  # noqa: E402
+from epipolar_sfm.essential_cache import build_essential_cache  # noqa: E402
+from epipolar_sfm.geometry import check_intrinsics  # noqa: E402
 from epipolar_sfm.core import fixture  # noqa: E402
-from epipolar_sfm.data import (KittiOdometry, build_cache, fivepoint_size, sequence_motion, snippet_offsets,  # noqa: E402
-                               snippet_plan)
+from epipolar_sfm.data import KittiOdometry, snippet_offsets  # noqa: E402
+from epipolar_sfm.motion_plan import sequence_motion  # noqa: E402
+from epipolar_sfm.prepare import build_cache, fivepoint_size, snippet_plan  # noqa: E402
 from epipolar_sfm.kitti import read_frame  # noqa: E402
 
 TRAIN_SIZE = (128, 416)
@@ -65,13 +69,13 @@ def make_tree(root: Path, copies: int) -> Path:
 
 
 def plan_pairs(seq) -> list:
-    "The pairs `data.build_cache` asks for (snippets of 3 frames at the training size)."
+    "The pairs `prepare.build_cache` asks for (snippets of 3 frames at the training size)."
     items, _ = snippet_plan(seq, 3, TRAIN_SIZE)
     return sorted({(t, t + o * k) for t, k in items for o in snippet_offsets(3)})
 
 
 def _init_giving_memory_back():
-    "The workers' initializer without `fivepoint._keep_freed_memory`."
+    "The workers' initializer without `cache_executor.keep_freed_memory`."
     import torch
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
@@ -82,7 +86,7 @@ def _pool_context_giving_memory_back(mp_context):
     return ctx, fns, _init_giving_memory_back
 
 
-_pool_context = fp._pool_context
+_pool_context = cache_executor.pool_context                # where `run_chunks` looks it up
 
 
 def load() -> str: return "load " + " ".join(f"{x:.1f}" for x in os.getloadavg())
@@ -102,9 +106,9 @@ def build_all(seqs, workers: int, kw: dict):
 def build_path(seqs, workers: int, name: str):
     "`build_all` for a path of `PATHS` (a name ending in -gb: workers started without keeping freed memory)."
     if not name.endswith("-gb"): return build_all(seqs, workers, PATHS[name])
-    fp._pool_context = _pool_context_giving_memory_back
+    cache_executor.pool_context = _pool_context_giving_memory_back
     try: return build_all(seqs, workers, PATHS[name])
-    finally: fp._pool_context = _pool_context
+    finally: cache_executor.pool_context = _pool_context
 
 
 def same(a, b) -> bool:
@@ -117,7 +121,7 @@ def warm_up(seqs) -> float:
     "Start the workers' server once (what the first `prepare` of a process pays), on one pair; its seconds."
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        fp.build_essential_cache(seqs[0].frames[:2], seqs[0].K, [(0, 1)], Path(tmp) / "c.npz",
+        build_essential_cache(seqs[0].frames[:2], seqs[0].K, [(0, 1)], Path(tmp) / "c.npz",
                                  size=fivepoint_size(seqs[0].size), workers=2, progress=False)
         return time.perf_counter() - t0
 
@@ -153,12 +157,12 @@ def speed(seqs, args):
 def profile(seq):
     "CPU and wall milliseconds of each stage of the pairs of one sequence, in this process, one thread, freed memory kept."
     cv2.setNumThreads(1)
-    fp._keep_freed_memory()                                   # as in the workers
+    cache_executor.keep_freed_memory()                        # as in the workers
     size = fivepoint_size(seq.size)
     pairs = plan_pairs(seq)
     units = sorted({(min(a, b), max(a, b)) for a, b in pairs})
     frames = sorted({i for u in units for i in u})
-    K = fp._scaled_K(fp._check_K(seq.K), seq.size, size)
+    K = fp.scale_K(check_intrinsics(seq.K), seq.size, size)
     T = {}
 
     def timed(key, fn, *a, **k):
@@ -167,11 +171,11 @@ def profile(seq):
         c, w = T.get(key, (0.0, 0.0)); T[key] = (c + time.process_time() - c0, w + time.perf_counter() - w0)
         return out
 
-    fp.detect_features(fp._resize(cv2.cvtColor(read_frame(seq.frames[0]), cv2.COLOR_RGB2GRAY), size))   # warm-up
+    fp.detect_features(fp.resize_gray(cv2.cvtColor(read_frame(seq.frames[0]), cv2.COLOR_RGB2GRAY), size))   # warm-up
     feats = {}
     for i in frames:
         rgb = timed("decode PNG (read_frame)", read_frame, seq.frames[i])
-        g = timed("grey + resize to 832x251", lambda x: fp._resize(cv2.cvtColor(x, cv2.COLOR_RGB2GRAY), size), rgb)
+        g = timed("grey + resize to 832x251", lambda x: fp.resize_gray(cv2.cvtColor(x, cv2.COLOR_RGB2GRAY), size), rgb)
         feats[i] = timed("SIFT detect + describe", fp.detect_features, g, 8000)
     n_kp = np.mean([len(f.xy) for f in feats.values()])
     for a, b in units:
@@ -211,19 +215,19 @@ def _detect_in_worker(keep: bool, frames: list, size) -> tuple:
     "In a fresh process: CPU ms and page faults per frame of detection tasks of two frames (as the per-frame path sends)."
     import pickle
     import resource
-    if keep: fp._keep_freed_memory()
+    if keep: cache_executor.keep_freed_memory()
     cv2.setNumThreads(1)
     job = dict(image_size=None, size=size, est=dict(max_features=8000))
-    fp._detect_frames(dict(job, frames={0: frames[0]}))                          # warm-up
+    cache_executor.detect_frames(dict(job, frames={0: frames[0]}))                       # warm-up
     c0, f0 = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for i in range(0, len(frames) - 1, 2):
-        pickle.dumps(fp._detect_frames(dict(job, frames={i: frames[i], i + 1: frames[i + 1]})))
+        pickle.dumps(cache_executor.detect_frames(dict(job, frames={i: frames[i], i + 1: frames[i + 1]})))
     n = 2 * (len(frames) // 2)
     return (time.process_time() - c0) * 1e3 / n, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / n
 
 
 def malloc_effect(seq, repeat: int = 2):
-    "Detection in a worker process with freed memory kept (`fivepoint._keep_freed_memory`, the workers' default) or given back."
+    "Detection in a worker process with freed memory kept (`cache_executor.keep_freed_memory`, the workers' default) or given back."
     import multiprocessing as mp
     frames, size = [str(f) for f in seq.frames[:24]], fivepoint_size(seq.size)
     print(f"\nSIFT detection tasks in a fresh worker process (24 frames, two per task, at {size[1]}x{size[0]}), "

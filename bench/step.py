@@ -1,4 +1,4 @@
-"""Time the training step of `epipolar_sfm` (the trainer's own step: `train.Nets` + `losses.total_loss` + Adam) in
+"""Time the training step of `epipolar_sfm` (the trainer's own: `trainer.train_step` on `trainer.build_nets`) in
 several configurations, alternating with the peer's step (SfmLearner-Pytorch, `shared/peers/sfmlearner_pytorch/
 time_step.py`) in the same run, so that the ratio is measured under the same load.
 
@@ -19,7 +19,6 @@ resolution, upsample:1 the full resolution alone. Only the first is the method; 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -31,11 +30,13 @@ from pathlib import Path
 
 import torch
 
+from epipolar_sfm.config import TrainConfig
+from epipolar_sfm.core import finite_checks
 from epipolar_sfm.epipolar import essential_from_pose
 from epipolar_sfm.geometry import pose_vec2mat
 from epipolar_sfm.losses import total_loss
-from epipolar_sfm.nets import variant
-from epipolar_sfm.nets import Nets
+from epipolar_sfm.nets import autocast, batch_to, variant
+from epipolar_sfm.trainer import build_nets, train_step
 
 PEER = Path(__file__).resolve().parents[2] / "shared" / "peers" / "sfmlearner_pytorch" / "time_step.py"
 
@@ -73,30 +74,25 @@ def gflop(fn):
 
 
 class Step:
-    "One configuration of the trainer's step."
-    def __init__(self, v, batch, dev, dtype, fmt, compile_):
-        self.dev, self.dtype, self.v = dev, dtype, v
-        torch.manual_seed(0)
-        self.nets = Nets(*v.net.build()).to(dev).train()
-        self.mf = torch.channels_last if fmt == "channels_last" else torch.contiguous_format
-        self.nets.to(memory_format=self.mf)
-        self.fwd = torch.compile(self.nets) if compile_ else self.nets
-        self.opt = torch.optim.Adam(self.nets.parameters(), lr=2e-4, betas=(0.9, 0.999))
-        tgt, srcs, K, E, ok = [x.to(dev) for x in batch]
-        cv = lambda x: x.contiguous(memory_format=self.mf) if x.dim() == 4 else x
-        self.tgt, self.srcs, self.K, self.E, self.ok = cv(tgt), srcs, K, E, ok
+    """One configuration of the trainer's step: the networks and Adam of `trainer.build_nets`, timed through
+    `trainer.train_step` itself (gradient norm, finiteness check, Adam), with the finiteness tests of the inputs off
+    as in the training loop."""
+    def __init__(self, cfg: TrainConfig, batch, dev):
+        self.dev, self.dtype, self.cfg, self.v = dev, cfg.precision, cfg, cfg.variant_spec()
+        self.nets, self.opt, self.scaler = build_nets(cfg, dev)
+        self.nets.train()
+        self.mf = torch.channels_last if cfg.memory_format == "channels_last" else None
+        self.fwd = torch.compile(self.nets) if cfg.compile else self.nets
+        tgt, srcs, K, E, ok = batch
+        self.batch = batch_to(dict(tgt=tgt, srcs=srcs, K=K, E=E, E_ok=ok), dev, self.mf)
+        self.tgt, self.srcs, self.K, self.E, self.ok = (self.batch[k] for k in ("tgt", "srcs", "K", "E", "E_ok"))
 
-    def ac(self):
-        if self.dtype == "fp32": return contextlib.nullcontext()
-        return torch.autocast(self.dev.type, dtype=torch.bfloat16 if self.dtype == "bf16" else torch.float16)
+    def ac(self): return autocast(self.dev, self.dtype)
 
     def step(self):
-        self.opt.zero_grad(set_to_none=True)
-        with self.ac():
-            disps, poses = self.fwd(self.tgt, self.srcs)
-        loss, _ = total_loss(self.tgt, self.srcs, disps, poses.float(), self.K, self.E, self.ok, self.v.loss)
-        loss.backward()
-        self.opt.step()
+        with finite_checks(False):
+            ok, _ = train_step(self.fwd, self.batch, self.opt, self.v.loss, self.cfg.lr, self.dtype, self.scaler, self.cfg.grad_clip)
+        if not ok: raise RuntimeError("bench/step.py: a non-finite loss or gradient in the timed step")
 
     def parts(self):
         "depth net, pose net, loss alone: forward + backward each."
@@ -159,15 +155,19 @@ def main(argv=None):
         ms, _, n = sc.partition(":")
         if ms not in ("upsample", "per-scale") or not n.isdigit() or int(n) < 1:
             raise SystemExit(f"--scales: expected MULTISCALE:N_SCALES with upsample or per-scale and N >= 1, got {sc!r}")
-    loss_v = lambda sc: dataclasses.replace(v, loss=dataclasses.replace(v.loss, multiscale=sc.split(":")[0], n_scales=int(sc.split(":")[1])))
+    net = {} if a.width is None else {"width": a.width}
+    def train_config(dtype, fmt, compile_, sc):
+        loss = dict(multiscale=sc.split(":")[0], n_scales=int(sc.split(":")[1]))
+        return TrainConfig(variant=a.variant, net=net, loss=loss, precision=dtype, memory_format=fmt, compile=compile_,
+                           batch_size=B, size=(H, W), device=a.device)
     configs = [(d, f, c, sc) for sc in scales for c in ([False, True] if a.compile else [False]) for f in a.formats.split(",")
                for d in dtypes]
     peer = not a.no_peer and dev.type == "cpu"
     print(f"# torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}, batch {B}, {H}x{W}, "
           f"variant {a.variant}, width {v.net.width}, median of {a.iters} after {a.warmup}", flush=True)
     batch = make_batch(B, H, W)
-    steps = {cfg: Step(loss_v(cfg[3]), batch, dev, *cfg[:3]) for cfg in configs}
-    fl = gflop(steps[configs[0]].step) if not configs[0][2] else gflop(Step(v, batch, dev, "fp32", "nchw", False).step)
+    steps = {cfg: Step(train_config(*cfg), batch, dev) for cfg in configs}
+    fl = gflop(Step(train_config("fp32", "nchw", False, own), batch, dev).step)
     ours, theirs = [], []
     for r in range(a.rounds):
         for cfg, s in steps.items():

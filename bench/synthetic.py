@@ -22,7 +22,8 @@ import torch
 cv2.setNumThreads(1)
 torch.set_num_threads(1)
 
-from epipolar_sfm.synthetic import SyntheticStreet, make_synthetic_dataset
+from epipolar_sfm.street import SyntheticStreet
+from epipolar_sfm.synthetic import make_synthetic_dataset
 
 
 def bench(size, ss, n_frames, seed=0):

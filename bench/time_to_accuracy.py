@@ -6,7 +6,7 @@ same seed), with 1 torch thread, for up to the largest budget, and keeps its net
 run gives the rows of 2, 5, 10, 20 and 40 minutes. The clock counts training steps only (data loading included;
 start-up, the checkpoints and the evaluation are not counted). Each kept checkpoint is then scored on the demo's
 held-out world (30 frames, 208x64) with one protocol for every row: the target's depth, per-image median scaling over
-the pixels with true depth, `eval_depth.compute_depth_errors`, averaged over images (peer_baseline's `evaluate`).
+the pixels with true depth, `depth_metrics.compute_depth_errors`, averaged over images (peer_baseline's `evaluate`).
 
     python bench/time_to_accuracy.py --rows peer final --minutes 40          # two rows, 40 min each (run two at a time)
     python bench/time_to_accuracy.py --rows peer final --minutes 10 --seed 1 # another seed at 10 minutes
@@ -44,7 +44,7 @@ sys.path.insert(0, str(HERE.parent)); sys.path.insert(0, str(HERE))
 import peer_baseline as pb                                    # noqa: E402  the peer's step and the common evaluation
 
 BUDGETS = (2, 5, 10, 20, 40)
-from epipolar_sfm.studies.cli import TTA_OURS as OUR_ROW, TTA_SAME_RECIPE as SAME_RECIPE   # noqa: E402  fixed before the runs
+from epipolar_sfm.studies.demo import TTA_OURS as OUR_ROW, TTA_SAME_RECIPE as SAME_RECIPE   # noqa: E402  fixed before the runs
 WARMUP = ("reg_warmup_steps", 300)
 ROWS = {
     "peer": dict(kind="peer", label="SfmLearner-Pytorch code (width 1, lr 2e-4, smoothness 0.1)", lr=2e-4, smooth_weight=0.1),
@@ -99,11 +99,11 @@ ROWS = {
 
 
 def worlds(data: Path, seed: int, frames: int = 1, size=None) -> tuple:
-    """The demo's training and held-out worlds (`cli.DEMO_PRESET`), with `frames` times the training frames, at `size`
+    """The demo's training and held-out worlds (`demo.DEMO_PRESET`), with `frames` times the training frames, at `size`
     (H, W; None: the demo's) for both; rendered once."""
     import dataclasses as dc
     from epipolar_sfm.studies.ablation import Preset, make_benchmark
-    from epipolar_sfm.studies.cli import DEMO_PRESET
+    from epipolar_sfm.studies.demo import DEMO_PRESET
     p, base = Preset(**DEMO_PRESET, steps=1), data
     if size is not None and tuple(size) != tuple(p.size):
         p = dc.replace(p, size=tuple(size)); data = data / f"size{p.size[1]}x{p.size[0]}"
@@ -315,7 +315,7 @@ def run_row(name: str, a) -> Path:
     inv_path = run / "invocations.json"
     invs = json.loads(inv_path.read_text()) if inv_path.is_file() else []
     from datetime import datetime, timezone
-    from epipolar_sfm.studies.ablation import machine_info
+    from epipolar_sfm.studies.provenance import machine_info
     from epipolar_sfm.core import atomic_write_text
     m = machine_info()
     invs.append(dict(date=datetime.now(timezone.utc).isoformat(timespec="seconds"), commit=m["commit"], cpu=m["cpu"],
@@ -363,7 +363,7 @@ def table(a):
     # `sfmlearner` (`sfmlearner-w0.5`): the difference of the two is what the paper's terms add at that recipe, and the
     # ratio of our row to the peer's code is the rest (the recipe: width, lr, warm-up, the trainer)
     ratio, terms = [], []
-    from epipolar_sfm.studies.ablation import t_quantile
+    from epipolar_sfm.studies.stats import t_quantile
     for m in mins:
         at = lambda k: g[(g.minutes == m) & (g.row == k)]
         ours, peer = at(OUR_ROW), at("peer")

@@ -211,7 +211,7 @@ class tqdm(_tqdm_auto):
         if not widget and not _isatty(f if f is not None else sys.stderr): return PlainTqdm(*args, **kwargs)
         return super().__new__(cls, *args, **kwargs)
 
-# %% ../nbs/00_core.ipynb #e3dcd52c
+# %% ../nbs/00_core.ipynb #0eaf8821
 def md_cell(v, digits: int = 4) -> str:
     "One Markdown table cell: `None` empty, a float at `digits` decimals, pipes escaped, newlines as spaces."
     if v is None: return ""

@@ -10,7 +10,7 @@ import math
 import torch
 
 from .core import check_tensor
-from .geometry import _check_K, _check_pose, pixel_grid, warp_coords
+from .geometry import check_intrinsics, check_pose, pixel_grid, warp_coords
 
 # %% auto #0
 __all__ = ['skew', 'essential_from_pose', 'epipolar_residual_coords', 'epipolar_residual', 'epipolar_weight', 'sampson_distance']
@@ -26,7 +26,7 @@ def skew(v: torch.Tensor) -> torch.Tensor:
 
 def essential_from_pose(T_t2s: torch.Tensor, normalize: bool = True, eps: float = 1e-12) -> torch.Tensor:
     "E_{t->s} = [t]x R `(B, 3, 3)` of poses `(B, 4, 4)` or `(B, 3, 4)`; unit Frobenius norm if `normalize`."
-    T = _check_pose(T_t2s, "T_t2s")
+    T = check_pose(T_t2s, "T_t2s")
     E = skew(T[:, :3, 3]) @ T[:, :3, :3]
     if normalize: E = E / E.flatten(1).norm(dim=1).clamp(min=eps)[:, None, None]
     return E
@@ -45,7 +45,7 @@ def epipolar_residual_coords(E: torch.Tensor, K: torch.Tensor, uv_s: torch.Tenso
     `E` `(B, 3, 3)` (E_{t->s}), `K` `(B, 3, 3)` (one camera for both views), `uv_s` `(B, 2, H, W)` pixels."""
     check_tensor(uv_s, "uv_s", ("B", 2, "H", "W"))
     B, _, H, W = uv_s.shape
-    E, K = _check_E(E, B).to(uv_s.dtype), _check_K(K, B).to(uv_s.dtype)
+    E, K = _check_E(E, B).to(uv_s.dtype), check_intrinsics(K, batch=B).to(uv_s.dtype)
     Kinv = torch.linalg.inv(K)
     xt = Kinv @ pixel_grid(H, W, uv_s.device, uv_s.dtype)                          # (B, 3, HW)
     ones = torch.ones(B, 1, H * W, dtype=uv_s.dtype, device=uv_s.device)
@@ -72,7 +72,7 @@ def sampson_distance(E: torch.Tensor, K: torch.Tensor, uv_s: torch.Tensor, eps: 
     "Sampson distance `(B, 1, H, W)` in pixels between every target pixel and its source position `uv_s` `(B, 2, H, W)`."
     check_tensor(uv_s, "uv_s", ("B", 2, "H", "W"))
     B, _, H, W = uv_s.shape
-    E, K = _check_E(E, B).to(uv_s.dtype), _check_K(K, B).to(uv_s.dtype)
+    E, K = _check_E(E, B).to(uv_s.dtype), check_intrinsics(K, batch=B).to(uv_s.dtype)
     Kinv = torch.linalg.inv(K)
     Fm = Kinv.transpose(1, 2) @ E @ Kinv
     pt = pixel_grid(H, W, uv_s.device, uv_s.dtype).expand(B, 3, H * W)

@@ -15,9 +15,10 @@ import torch.nn.functional as F
 from .core import check_tensor
 
 # %% auto #0
-__all__ = ['pixel_grid', 'backproject', 'project', 'euler2mat', 'mat2euler', 'pose_vec2mat', 'mat2pose_vec', 'invert_pose',
-           'compose_poses', 'rotation_error', 'translation_direction_error', 'chain_poses', 'scale_intrinsics',
-           'resize_intrinsics', 'crop_intrinsics', 'pyramid_intrinsics', 'warp_coords', 'sample', 'inverse_warp']
+__all__ = ['pixel_grid', 'check_intrinsics', 'backproject', 'project', 'euler2mat', 'mat2euler', 'pose_vec2mat', 'mat2pose_vec',
+           'check_pose', 'invert_pose', 'compose_poses', 'rotation_error', 'translation_direction_error', 'chain_poses',
+           'scale_intrinsics', 'resize_intrinsics', 'crop_intrinsics', 'pyramid_intrinsics', 'warp_coords', 'sample',
+           'inverse_warp']
 
 # %% ../nbs/03_geometry.ipynb #f40060a0
 @functools.lru_cache(maxsize=64)
@@ -32,19 +33,42 @@ def pixel_grid(H: int, W: int, device=None, dtype=torch.float32) -> torch.Tensor
     return _pixel_grid(int(H), int(W), torch.device(device or "cpu"), dtype)
 
 # %% ../nbs/03_geometry.ipynb #b20bd1f4
-def _check_K(K, B: int, name: str = "K", finite: bool = True) -> torch.Tensor:
-    if isinstance(K, torch.Tensor) and K.dim() == 2: K = K.unsqueeze(0)
-    check_tensor(K, name, (None, 3, 3), finite=finite)
-    if K.shape[0] not in (1, B):
-        raise ValueError(f"{name}: expected shape (B, 3, 3) or (3, 3) with B={B}, got {tuple(K.shape)}")
-    return K.expand(B, 3, 3)
+def check_intrinsics(K, name: str = "K", batch: int | None = None, finite: bool = True, hw: tuple | None = None):
+    """Check pinhole intrinsics `K` (ValueError naming `name`) and return them in the form the caller computes with.
+
+    `batch=B` (this module's torch convention): `K` a tensor `(3, 3)` or `(1 | B, 3, 3)`, finite unless `finite=False`;
+    returns `(B, 3, 3)` (expanded, not copied). `batch=None` (the numpy edge: OpenCV, files): `K` a `(3, 3)` array or
+    tensor, finite, with fx, fy > 0 and last row (0, 0, 1); returns it float64 `(3, 3)` and C-contiguous (OpenCV's USAC
+    finds no E for a strided K). With `hw=(H, W)` (numpy form only) the principal point must lie in the frames,
+    [0, W] x [0, H]: K in pixels at the frames' resolution."""
+    if batch is not None:
+        if hw is not None: raise TypeError("check_intrinsics: hw is checked on a single K (batch=None)")
+        if isinstance(K, torch.Tensor) and K.dim() == 2: K = K.unsqueeze(0)
+        check_tensor(K, name, (None, 3, 3), finite=finite)
+        if K.shape[0] not in (1, batch):
+            raise ValueError(f"{name}: expected shape (B, 3, 3) or (3, 3) with B={batch}, got {tuple(K.shape)}")
+        return K.expand(batch, 3, 3)
+    if isinstance(K, torch.Tensor): K = K.detach().cpu().numpy()
+    try: K = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError): raise ValueError(f"{name}: expected a (3, 3) intrinsics matrix, got {type(K).__name__}")
+    if K.shape != (3, 3): raise ValueError(f"{name}: expected shape (3, 3), got {K.shape}")
+    if not np.isfinite(K).all(): raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    if not (K[0, 0] > 0 and K[1, 1] > 0) or not np.allclose(K[2], [0, 0, 1]):
+        raise ValueError(f"{name}: expected a pinhole matrix [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, got {K.tolist()}")
+    if hw is not None:
+        H, W = hw
+        if not (0 <= K[0, 2] <= W and 0 <= K[1, 2] <= H):
+            raise ValueError(f"{name}: the principal point (cx, cy) = ({K[0, 2]:g}, {K[1, 2]:g}) lies outside the {W}x{H} "
+                             "frames: give K in pixels at the input frames' resolution")
+    return np.ascontiguousarray(K)
 
 def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    "3D points `(B, 3, H, W)` in the camera frame of pixels with depth `(B, 1, H, W)` (metres or any unit)."
+    """Camera-frame 3D points `(B, 3, H, W)` (torch, batched) of the pixels with depth `(B, 1, H, W)` (metres or any
+    unit), through intrinsics `K` `(B, 3, 3)` or `(3, 3)`: X = D K^-1 (u, v, 1)."""
     dims = {}
     check_tensor(depth, "depth", ("B", 1, "H", "W"), dims)
     B, _, H, W = depth.shape
-    K = _check_K(K, B).to(depth.dtype)
+    K = check_intrinsics(K, batch=B).to(depth.dtype)
     rays = torch.linalg.inv(K) @ pixel_grid(H, W, depth.device, depth.dtype)       # (B, 3, H*W)
     return (rays * depth.reshape(B, 1, H * W)).reshape(B, 3, H, W)
 
@@ -55,7 +79,7 @@ def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-3):
     mark such points invalid from the returned `z`."""
     check_tensor(points, "points", ("B", 3, "H", "W"))
     B, _, H, W = points.shape
-    K = _check_K(K, B).to(points.dtype)
+    K = check_intrinsics(K, batch=B).to(points.dtype)
     p = K @ points.reshape(B, 3, H * W)
     z = p[:, 2:3]
     uv = p[:, :2] / z.clamp(min=eps)
@@ -89,10 +113,11 @@ def pose_vec2mat(vec: torch.Tensor) -> torch.Tensor:
 
 def mat2pose_vec(T: torch.Tensor) -> torch.Tensor:
     "6-DoF vectors `(B, 6)` from poses `(B, 4, 4)` or `(B, 3, 4)`; inverse of `pose_vec2mat`."
-    T = _check_pose(T, "T")
+    T = check_pose(T, "T")
     return torch.cat([T[:, :3, 3], mat2euler(T[:, :3, :3])], -1)
 
-def _check_pose(T, name: str, B: int | None = None, finite: bool = True) -> torch.Tensor:
+def check_pose(T, name: str, B: int | None = None, finite: bool = True) -> torch.Tensor:
+    "Check poses `(B, 4, 4)` or `(B, 3, 4)` (a bottom row [0, 0, 0, 1] is added), finite unless `finite=False`; return `(B, 4, 4)`."
     if isinstance(T, torch.Tensor) and T.dim() == 3 and T.shape[-2:] == (3, 4):
         bottom = torch.zeros(T.shape[0], 1, 4, dtype=T.dtype, device=T.device); bottom[..., 3] = 1
         T = torch.cat([T, bottom], 1)
@@ -101,7 +126,7 @@ def _check_pose(T, name: str, B: int | None = None, finite: bool = True) -> torc
 
 def invert_pose(T: torch.Tensor) -> torch.Tensor:
     "Inverse `(B, 4, 4)` of rigid poses `(B, 4, 4)`: [R^T, -R^T t] (exact, no general matrix inverse)."
-    T = _check_pose(T, "T")
+    T = check_pose(T, "T")
     R, t = T[:, :3, :3], T[:, :3, 3:]
     Ti = torch.zeros_like(T)
     Ti[:, :3, :3] = R.transpose(1, 2)
@@ -111,7 +136,7 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
 
 def compose_poses(T_ab: torch.Tensor, T_bc: torch.Tensor) -> torch.Tensor:
     "T_ac = T_ab @ T_bc: first map by T_bc (c -> b), then by T_ab (b -> a)."
-    return _check_pose(T_ab, "T_ab") @ _check_pose(T_bc, "T_bc")
+    return check_pose(T_ab, "T_ab") @ check_pose(T_bc, "T_bc")
 
 # %% ../nbs/03_geometry.ipynb #963d66a4
 def rotation_error(R_a, R_b):
@@ -176,8 +201,8 @@ def _check_warp_args(depth, T_t2s, K, finite=True):
     dims = {}
     check_tensor(depth, "depth", ("B", 1, "H", "W"), dims, finite=finite)
     B = dims["B"]
-    T_t2s = _check_pose(T_t2s, "T_t2s", B, finite=finite)
-    K = _check_K(K, B, finite=finite)
+    T_t2s = check_pose(T_t2s, "T_t2s", B, finite=finite)
+    K = check_intrinsics(K, batch=B, finite=finite)
     return T_t2s.to(depth.dtype), K.to(depth.dtype)
 
 def warp_coords(depth: torch.Tensor, T_t2s: torch.Tensor, K: torch.Tensor, eps: float = 1e-3):

@@ -108,8 +108,25 @@ def test_growth_is_flagged():
     rows = [dict(stage="a", fraction="0.01", per_unit_s="1.0"), dict(stage="a", fraction="0.2", per_unit_s="1.5"),
             dict(stage="b", fraction="0.01", per_unit_s="2.0"), dict(stage="b", fraction="0.2", per_unit_s="2.2"),
             dict(stage="c", fraction="0.01", per_unit_s="nan")]
-    flags = {s: g for s, _, _, g in ks.growth_flags(rows)}
-    assert flags == pytest.approx({"a": 1.5, "b": 1.1}) and flags["a"] > ks.GROWTH_FLAG > flags["b"]
+    flags = {s: (g, basis) for s, _, _, g, basis in ks.growth_flags(rows)}
+    assert {s: g for s, (g, _) in flags.items()} == pytest.approx({"a": 1.5, "b": 1.1})
+    assert flags["a"][0] > ks.GROWTH_FLAG > flags["b"][0] and {b for _, b in flags.values()} == {"wall"}
+
+
+def test_growth_is_judged_on_cpu_time_where_both_ends_have_it(tmp_path):
+    "A stage slowed down by other work on the machine (wall x2) but not by its own (CPU x1.05) is not flagged."
+    rows = [dict(stage="p", fraction="0.01", per_unit_s="0.1", cpu_per_unit_s="0.2"),
+            dict(stage="p", fraction="0.2", per_unit_s="0.2", cpu_per_unit_s="0.21"),
+            dict(stage="q", fraction="0.01", per_unit_s="0.1", cpu_per_unit_s=""),
+            dict(stage="q", fraction="0.2", per_unit_s="0.2", cpu_per_unit_s="0.3")]
+    flags = {s: (round(g, 3), basis) for s, _, _, g, basis in ks.growth_flags(rows)}
+    assert flags == {"p": (1.05, "cpu"), "q": (2.0, "wall")}
+    # rows written before the CPU columns: a prepare part takes its CPU from its note
+    path = tmp_path / "stages.csv"
+    ks.write_rows(path, [dict(stage="prepare:store", fraction=0.01, units=10, unit="frame", per_unit_s=0.05,
+                              note="part of prepare (16% of its wall time); 17.9 CPU s (0.0388 per frame)")])
+    (r,) = ks.read_rows(path)
+    assert (float(r["cpu_s"]), float(r["cpu_per_unit_s"])) == (17.9, 0.0388)
 
 
 def test_gpu_script_without_a_gpu_exits_0(tmp_path):

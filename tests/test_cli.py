@@ -20,7 +20,7 @@ def test_help_lists_every_command():
 def test_demo_runs_and_passes(tmp_path):
     import json
     import pandas as pd
-    from epipolar_sfm.studies.cli import demo_table_markdown
+    from epipolar_sfm.studies.demo import demo_table_markdown
     out, res_dir = tmp_path / "demo", tmp_path / "res"
     r = run("demo", "--quick", "--out", str(out), "--results", str(res_dir))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -46,7 +46,8 @@ def test_demo_runs_and_passes(tmp_path):
     assert "reused_runs" not in res, res
     r = run("demo", "--quick", "--out", str(out))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "already trained" in r.stdout and "reused" in r.stdout, r.stdout
+    reused = next((l for l in r.stdout.splitlines() if "final and sfmlearner" in l), "")   # the line names both runs and their folder
+    assert str(out / "runs") in reused, r.stdout
     again = json.loads((out / "demo.json").read_text())
     assert again["reused_runs"] == ["final", "sfmlearner"], again
     for a, b in zip(again["table"], res["table"]):            # one machine, the same checkpoints (4 decimals kept)
@@ -55,8 +56,9 @@ def test_demo_runs_and_passes(tmp_path):
 
 def test_unknown_command_is_a_clear_error():
     r = run("frobnicate")
+    from epipolar_sfm.studies.cli import COMMANDS
     assert r.returncode == 2
-    assert "unknown command 'frobnicate'" in r.stderr
+    assert "'frobnicate'" in r.stderr and all(name in r.stderr for name in COMMANDS), r.stderr   # the culprit, and what exists
 
 
 def test_version():
@@ -120,17 +122,17 @@ def test_every_flag_has_help(name):
     assert not missing, f"epipolar-sfm {name}: flags without help: {missing}"
 
 
-def test_train_help_comes_from_the_config_comments():
+def test_train_help_comes_from_the_config_fields():
     import dataclasses
-    from epipolar_sfm.config import TrainConfig
-    from epipolar_sfm.trainer import field_comments
-    comments = field_comments(TrainConfig)
-    assert set(comments) == {f.name for f in dataclasses.fields(TrainConfig)}, "a TrainConfig field without a comment"
+    from epipolar_sfm.config import TrainConfig, field_help
+    helps = field_help(TrainConfig)
+    assert set(helps) == {f.name for f in dataclasses.fields(TrainConfig)}, "a TrainConfig field without its help"
+    assert all(len(h.split()) >= 2 for h in helps.values()), [k for k, h in helps.items() if len(h.split()) < 2]
     r = run("train", "--help")
     assert r.returncode == 0, r.stderr
     text = " ".join(r.stdout.split())                  # argparse wraps the help: compare without the line breaks
     for name in ("size", "batch_size", "ckpt_every", "out"):
-        assert comments[name] in text, (name, comments[name])
+        assert " ".join(helps[name].split()) in text, (name, helps[name])
     lines = r.stdout.splitlines()
     i = next(i for i, line in enumerate(lines) if line.strip().startswith("--size"))
     print("\n".join(lines[i:i + 3]))

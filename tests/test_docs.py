@@ -134,6 +134,21 @@ def test_navigation_links_every_page_in_order(site):
             assert (out / target).exists(), f"{page}: broken link {href}"
 
 
+def test_sidebar_sections_follow_the_notebook_numbers(site):
+    "Library: the notebooks numbered below 40; Studies: from 40 on; a sub-folder's pages under the folder's name."
+    out, _, _ = site
+    html = (out / "index.html").read_text(encoding="utf-8")
+    nav = html[html.index('<nav class="sidebar"'):html.index("</nav>")]
+    section, seen = "", []
+    for label, href in re.findall(r'<li class="nav-section">([^<]*)</li>|<li><a href="([^"]+)"', nav):
+        if label:
+            section = label; seen.append(label); continue
+        num = re.match(r"\d+", posixpath.basename(href))
+        want = posixpath.dirname(href) or ("" if num is None else "Library" if int(num.group()) < 40 else "Studies")
+        assert section == want, f"{href}: in the section {section!r}, expected {want!r}"
+    assert seen[:2] == ["Library", "Studies"] and len(seen) == len(set(seen)), seen
+
+
 def test_no_raw_tex_quarto_syntax_or_prompts(site):
     out, _, _ = site
     for nb in notebooks():
@@ -231,7 +246,7 @@ def test_pages_typeset_in_chromium(site, tmp_path):
     exe = next((shutil.which(x) for x in ("chromium", "chromium-browser", "google-chrome") if shutil.which(x)), None)
     if exe is None: pytest.skip("no Chromium: the in-browser check is done where one is installed")
     out, _, _ = site
-    for page in ("03_geometry.html", "04_epipolar.html", "09_losses.html"):
+    for page in ("03_geometry.html", "04_epipolar.html", "17_losses.html"):
         n_math = len(parse(out / page).maths)
         r = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-quic",
                             "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -25,7 +25,7 @@ How to extend it (a new subcommand, or a new mistake a user makes), add a `Case`
 * `check(t, result)`: optional further assertions (e.g. that the cache was rebuilt).
 
 Keep rows cheap (they run in parallel; the whole file stays under a minute): tiny data, `--workers 0`.
-`test_every_command_has_a_case` fails when a subcommand that is built has no row: add rows with the command.
+`test_every_command_has_a_case` fails when a subcommand has no row: add rows with the command.
 A subcommand raises ValueError / OSError (FileNotFoundError, PermissionError, ...) for bad input, with a message
 that starts with the file or argument; `cli.main` prints it as one line (see its docstring).
 """
@@ -98,7 +98,8 @@ def frames(t: Path, n=8, ext="png") -> Path:
 
 def cache(t: Path, **kw):
     "The five-point cache of t/odo (at the frames' 64x208, as prepare builds it) with prepare's pairs (kw: other settings, e.g. threshold=2.0)."
-    from epipolar_sfm.data import KittiOdometry, build_cache
+    from epipolar_sfm.data import KittiOdometry
+    from epipolar_sfm.prepare import build_cache
     return build_cache(KittiOdometry(t / "odo").sequences[0], size=None, train_size=HW, workers=0, progress=False, **kw)
 
 
@@ -141,7 +142,7 @@ def _half_built_cache(t: Path):
 
 def _cache_ok(t: Path, pairs_ok=None):
     def check(t, r):
-        from epipolar_sfm.fivepoint import load_essential_cache
+        from epipolar_sfm.essential_cache import load_essential_cache
         c = load_essential_cache(t / CACHE)
         assert len(c) == 12
         if pairs_ok is not None: assert int(c.ok.sum()) == pairs_ok, c.summary()
@@ -149,7 +150,7 @@ def _cache_ok(t: Path, pairs_ok=None):
 
 
 def _bad_frame_pairs(t, r):
-    from epipolar_sfm.fivepoint import load_essential_cache
+    from epipolar_sfm.essential_cache import load_essential_cache
     c = load_essential_cache(t / CACHE)
     for (a, b), res in c.items():                  # the pairs of frame 3 fail because of it, and only those
         assert res.reason.startswith("bad frame") == (3 in (a, b)), (a, b, res.reason)
@@ -318,7 +319,7 @@ CASES = [
 
 def _fp_cache(t: Path):
     "The cache that `fivepoint t/odo --size 64 208` builds (all adjacent pairs, both directions)."
-    from epipolar_sfm.fivepoint import build_odometry_cache
+    from epipolar_sfm.essential_cache import build_odometry_cache
     build_odometry_cache(t / "odo" / "sequences" / "00", size=HW, workers=0, progress=False)
 
 
@@ -468,7 +469,7 @@ def _tree(root: Path):
 
 def test_full_disk_in_prepare(tmp_path, monkeypatch, capsys):
     from unittest import mock
-    from epipolar_sfm.fivepoint import load_essential_cache
+    from epipolar_sfm.essential_cache import load_essential_cache
     ref, t = odometry(tmp_path / "r"), odometry(tmp_path / "t")
     assert main(["prepare", str(ref), *P]) == 0
     real, calls = np.savez, []
@@ -551,7 +552,7 @@ def _interrupt(argv, cwd, done: Callable, whole_group: bool, slow_dir: Path, tim
 @pytest.mark.parametrize("workers", ["1", "0"])
 def test_ctrl_c_in_prepare_and_fivepoint(tmp_path, workers):
     "prepare with a worker process (Ctrl-C to the whole group, as a terminal does), fivepoint in this process."
-    from epipolar_sfm.fivepoint import load_essential_cache
+    from epipolar_sfm.essential_cache import load_essential_cache
     cmd = "prepare" if workers == "1" else "fivepoint"
     quiet = "--no-progress" if cmd == "prepare" else "--quiet"
     argv = lambda root, w=workers: [cmd, str(root), "--size", "64", "208", "--workers", w, quiet]
@@ -591,7 +592,7 @@ def test_ctrl_c_in_synth(tmp_path):
 UNGUARDED = textwrap.dedent("""
     import json, sys
     from pathlib import Path
-    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    from epipolar_sfm.essential_cache import build_essential_cache, odometry_intrinsics, snippet_pairs
     from epipolar_sfm.synthetic import make_synthetic_dataset
     seq, out = Path(sys.argv[1]), Path(sys.argv[2])      # no `if __name__ == "__main__":` on purpose
     frames = sorted((seq / "image_2").glob("*.png"))
@@ -603,7 +604,7 @@ UNGUARDED = textwrap.dedent("""
 
 
 def test_script_without_main_guard(tmp_path):
-    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    from epipolar_sfm.essential_cache import build_essential_cache, odometry_intrinsics, snippet_pairs
     seq = odometry(tmp_path) / "sequences" / "00"
     (tmp_path / "script.py").write_text(UNGUARDED)
     r = subprocess.run([sys.executable, str(tmp_path / "script.py"), str(seq), str(tmp_path / "out")], cwd=tmp_path,

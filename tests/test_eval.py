@@ -76,7 +76,8 @@ def tiny_run(tmp_path_factory):
     pytest.importorskip("epipolar_sfm.trainer")
     from epipolar_sfm.config import TrainConfig
     from epipolar_sfm.trainer import train
-    from epipolar_sfm.data import KittiOdometry, build_cache
+    from epipolar_sfm.data import KittiOdometry
+    from epipolar_sfm.prepare import build_cache
     from epipolar_sfm.synthetic import make_synthetic_dataset
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("eval")
@@ -178,7 +179,7 @@ def reference_predictions(model, frames, select) -> dict:
 
 def reference_eval(preds, depths, scale, select, crop=None, min_depth=1e-3, max_depth=80.0, median_scaling=True):
     """The protocol for own frames in float64 numpy: gt read with cv2 (PNG / scale, or .npy metres), the predicted
-    depth resized to the gt's size with cv2 INTER_LINEAR (depth, not disparity: eval_depth.resize_depth), pixels with
+    depth resized to the gt's size with cv2 INTER_LINEAR (depth, not disparity: depth_metrics.resize_depth), pixels with
     gt in (min_depth, max_depth) inside the crop, median scaled, clipped to the caps; the measures per image, averaged.
     Returns (mean model measures, mean constant-depth measures, per-image rows, number of frames without gt)."""
     import cv2
@@ -418,3 +419,44 @@ def test_frame_folder_errors_say_what_is_expected(tiny_ckpt, own_folder, tmp_pat
     (sfm / "train.txt").write_text("")
     with pytest.raises(ValueError, match="SfMLearner-prepared folder"):
         evaluate_depth(model, sfm)
+
+
+# ---------------------------------------------------------------- one scaling, one key
+
+def test_scale_depth_is_the_scaling_of_every_caller():
+    "scale_depth: the protocol's scale_and_clip, the uncapped per-image median scaling (NumPy and PyTorch), the error map."
+    import torch
+    from epipolar_sfm.depth_metrics import scale_and_clip, scale_depth
+    rng = np.random.default_rng(2)
+    g = np.where(rng.random((20, 30)) < 0.5, rng.uniform(0.5, 120, (20, 30)), 0.0)
+    p = rng.uniform(0.2, 3, (20, 30))
+    ok = (g > 1e-3) & (g < 80)
+    sp, ratio = scale_and_clip(g[ok], p[ok])
+    s = scale_depth(g, p)
+    assert s.ratio == pytest.approx(ratio, rel=1e-15) and np.allclose(s.pred_valid, sp, rtol=1e-15)
+    assert np.array_equal(s.valid, ok) and s.pred.max() <= 80.0
+    m = g > 1e-3
+    u = scale_depth(g, p, max_depth=None, clip=False, min_pixels=10)
+    assert np.allclose(u.pred_valid, p[m] * np.median(g[m]) / np.median(p[m]), rtol=1e-12)
+    assert u.errors()["abs_rel"] == pytest.approx(np.nanmean(u.error_map()), rel=1e-12)
+    gt_t, p_t = torch.from_numpy(g), torch.from_numpy(p)
+    t = scale_depth(gt_t, p_t, max_depth=None, clip=False)
+    mt = gt_t > 1e-3
+    assert torch.allclose(t.pred_valid, p_t[mt] * gt_t[mt].median() / p_t[mt].median(), rtol=1e-12)
+    assert scale_depth(g, p, min_pixels=int(ok.sum()) + 1) is None
+    with pytest.raises(ValueError, match="scaling: expected 'median', 'none' or a factor"):
+        scale_depth(g, p, scaling="metric")
+
+
+def test_the_cache_key_is_the_settings_key(tiny_ckpt, own_folder, tmp_path):
+    from epipolar_sfm.eval_cache import eval_key
+    from epipolar_sfm.eval_depth import DepthEvalSettings, DepthSource
+    _, model = tiny_ckpt
+    r = evaluate_depth(model, own_folder, frames="0-3", extra_caps=(), out_dir=tmp_path)
+    st = DepthEvalSettings(own_folder, frames="0-3", extra_caps=()).check()
+    settings = st.key_settings(model, DepthSource.open(st))
+    assert r["key"] == eval_key(model.sha, settings) and r["settings"]["frames"] == settings["frames"]
+    r2 = evaluate_depth(model, own_folder, frames="0-3", extra_caps=(), out_dir=tmp_path, batch_size=1, keep_per_image=False)
+    assert r2["cached"] and r2["key"] == r["key"]                    # what changes no number is not in the key
+    with pytest.raises(ValueError, match="batch_size: expected an integer >= 1"):
+        evaluate_depth(model, own_folder, batch_size=0)

@@ -1,4 +1,4 @@
-"""Cross-cutting tests of the five-point cache: kill a build halfway and resume, the CLI, bad input."""
+"""Cross-cutting tests of the five-point cache (`essential_cache`): kill a build halfway and resume, the CLI, bad input."""
 import os
 import platform
 import shutil
@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from epipolar_sfm import fivepoint as fp
+from epipolar_sfm import essential_cache as ec
 from epipolar_sfm.core import fixture
-from epipolar_sfm.fivepoint import (build_essential_cache, cli_fivepoint, load_essential_cache, odometry_intrinsics,
-                                    snippet_pairs)
+from epipolar_sfm.essential_cache import (build_essential_cache, cli_fivepoint, load_essential_cache, odometry_intrinsics,
+                                          snippet_pairs)
 
 SEQ = fixture("kitti_odometry", "sequences", "06")
 needs_fixture = pytest.mark.skipif(SEQ is None, reason="shared/fixtures/kitti_odometry is absent")
@@ -24,7 +24,7 @@ ARRAYS = ("pairs", "ok", "E", "R", "t", "inliers", "n_matches")
 BUILD = textwrap.dedent("""
     import sys
     from pathlib import Path
-    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    from epipolar_sfm.essential_cache import build_essential_cache, odometry_intrinsics, snippet_pairs
     if __name__ == "__main__":                 # worker processes import this script: the usual guard
         seq, out, n = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
         frames = sorted((seq / "image_0").glob("*.png"))[:n]
@@ -66,11 +66,11 @@ def test_kill_halfway_and_resume(tmp_path, monkeypatch):
     pairs = snippet_pairs(len(frames), (-1, 1))
     K = odometry_intrinsics(SEQ)
     seen = {}
-    orig_read = fp._read_parts
-    def spy(p):                                                # at assembly time, the old chunks are untouched
-        for name, mtime in done_before.items(): seen[name] = (p / name).stat().st_mtime_ns == mtime
-        return orig_read(p)
-    monkeypatch.setattr(fp, "_read_parts", spy)
+    orig_read = ec.ChunkStore.read
+    def spy(store):                                            # at assembly time, the old chunks are untouched
+        for name, mtime in done_before.items(): seen[name] = (store.folder / name).stat().st_mtime_ns == mtime
+        return orig_read(store)
+    monkeypatch.setattr(ec.ChunkStore, "read", spy)
     resumed = build_essential_cache(frames, K, pairs, out, workers=1, chunk_size=1, progress=False)
     monkeypatch.undo()
     assert all(seen.values()) and len(seen) == len(done_before)
@@ -179,7 +179,7 @@ CRASHER = textwrap.dedent("""
 CRASH_BUILD = textwrap.dedent("""
     import json, shutil, sys
     from pathlib import Path
-    from epipolar_sfm.fivepoint import build_essential_cache, odometry_intrinsics, snippet_pairs
+    from epipolar_sfm.essential_cache import build_essential_cache, odometry_intrinsics, snippet_pairs
     if __name__ == "__main__":
         seq, tmp = Path(sys.argv[1]), Path(sys.argv[2])
         frames = sorted((seq / "image_0").glob("*.png"))[:6]
@@ -196,7 +196,7 @@ def test_a_pair_that_kills_its_worker_is_recorded(tmp_path):
     "A frame whose decoding kills the worker process: its pairs fail with a reason, every other pair is computed."
     (tmp_path / "sitecustomize.py").write_text(CRASHER)          # loaded by every process of the run
     (tmp_path / "build.py").write_text(CRASH_BUILD)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(Path(fp.__file__).parent.parent)]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(Path(ec.__file__).parent.parent)]))
     r = subprocess.run([sys.executable, str(tmp_path / "build.py"), str(SEQ), str(tmp_path)], capture_output=True,
                        text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -210,14 +210,14 @@ def test_a_pair_that_kills_its_worker_is_recorded(tmp_path):
 
 FAULTS = textwrap.dedent("""
     import resource, sys
-    from epipolar_sfm import fivepoint as fp
+    from epipolar_sfm import cache_executor
     if __name__ == "__main__":
         keep, frames = sys.argv[1] == "1", sys.argv[2:]
-        if keep: fp._keep_freed_memory()
+        if keep: cache_executor.keep_freed_memory()
         job = dict(image_size=None, size=(251, 832), est=dict(max_features=8000))
-        fp._detect_frames(dict(job, frames={0: frames[0]}))             # first frame: the buffers are new anyway
+        cache_executor.detect_frames(dict(job, frames={0: frames[0]}))          # first frame: the buffers are new anyway
         f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        for i in range(1, len(frames)): fp._detect_frames(dict(job, frames={i: frames[i]}))
+        for i in range(1, len(frames)): cache_executor.detect_frames(dict(job, frames={i: frames[i]}))
         print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / (len(frames) - 1))
 """)
 
@@ -225,7 +225,7 @@ FAULTS = textwrap.dedent("""
 @needs_fixture
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_workers_keep_freed_memory(tmp_path):
-    """A worker's detection tasks, one frame each as the cache sends them: with `_keep_freed_memory` (what every
+    """A worker's detection tasks, one frame each as the cache sends them: with `cache_executor.keep_freed_memory` (what every
     worker runs first) the next frame reuses the last one's memory, a few page faults per frame; with glibc's
     default the freed buffers go back to the system and every frame faults them in again."""
     frames = [str(f) for f in sorted((SEQ / "image_0").glob("*.png"))[:7]]

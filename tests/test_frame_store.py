@@ -1,11 +1,13 @@
 """An unreadable frame in a KITTI raw tree, from `epipolar-sfm prepare` to the training samples.
 
-`prepare` warns and goes on; the frame is left out of the frame store (`data.write_frame_store`: no file under its
+`prepare` warns and goes on; the frame is left out of the frame store (`frame_store.write_frame_store`: no file under its
 name, never an empty one); `SnippetDataset` skips every snippet that holds it, with a warning naming the original
 file, and returns the others: with the store or reading the originals, with explicit `targets=` or without. A store
 holding empty files (put there by hand below) loads the same way, and the next `prepare` repairs it. The files of
 the store get the mode of any file a user makes (0o666 less the umask), so that one user's prepared dataset can be
 read by another.
+
+A drive too short for a snippet that holds no target of the split (an Eigen test drive) is passed over.
 
 The raw tree is `data.make_raw_tree` (the official layout, 8 random frames of 80x24 per drive), trained at 48x16
 with every snippet at stride 1 (`--no-motion-plan`: random frames have no measurable motion). Drive 0001's frames
@@ -23,7 +25,8 @@ import pytest
 
 from epipolar_sfm.studies.cli import main
 from epipolar_sfm.core import atomic_write_bytes
-from epipolar_sfm.data import KittiRaw, SnippetDataset, collate_snippets, frame_store_dir, make_raw_tree, write_frame_store
+from epipolar_sfm.data import KittiRaw, SnippetDataset, collate_snippets, make_raw_tree
+from epipolar_sfm.frame_store import frame_store_dir, write_frame_store
 
 SIZE = (16, 48)
 DRIVE = "2011_09_26_drive_0001_sync"
@@ -123,3 +126,17 @@ def test_written_files_respect_the_umask(tmp_path, umask, mode):
     files = sorted(d.iterdir())
     assert [f.name for f in files] == ["000000.png", "000001.png", "000002.png", "000003.png", "index.json"]
     assert {f.name: stat.S_IMODE(f.stat().st_mode) for f in [*files, p]} == {f.name: mode for f in [*files, p]}
+
+
+def test_a_short_drive_without_targets_is_passed_over(tree):
+    root, bad = tree
+    test_drive = root / "2011_09_26" / "2011_09_26_drive_0002_sync" / "image_02" / "data"
+    for f in sorted(test_drive.glob("*.png"))[2:]: f.unlink()             # the test drive keeps 2 frames
+    raw = KittiRaw(root)
+    assert [len(s) for s in raw.sequences] == [8, 2]
+    ds = SnippetDataset(raw, targets=raw.targets("eigen_zhou_train"), size=SIZE)
+    ok, w, _ = load(ds)
+    assert ok == EXPECT and len(w) == 3, w
+    assert ds.caches[1] is None                                             # the short drive: no cache needed either
+    with pytest.raises(ValueError, match="drive_0002_sync/image_02 has 2 frames, fewer than a 3-frame snippet"):
+        SnippetDataset(raw, size=SIZE)                                      # every drive used: the short one is an error

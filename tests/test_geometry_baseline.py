@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 import geometry_baseline as gb  # noqa: E402
 
-from epipolar_sfm.eval_depth import evaluate_depth_maps  # noqa: E402
+from epipolar_sfm.depth_metrics import evaluate_depth_maps  # noqa: E402
 from epipolar_sfm.moving import GEOMETRY_ROW, geometry_markdown_row, read_geometry, with_geometry_row  # noqa: E402
 
 

@@ -1,4 +1,4 @@
-"""Cross-notebook tests of the losses (nbs/09_losses.ipynb) with the nets (nbs/10_nets.ipynb):
+"""Cross-notebook tests of the losses (nbs/17_losses.ipynb) with the nets (nbs/18_nets.ipynb):
 the interface the training step uses, bad input, autocast, and one optimisation run (slow)."""
 import math
 

@@ -1,4 +1,4 @@
-"""Tests of the networks (nbs/10_nets.ipynb) as the training step uses them."""
+"""Tests of the networks (nbs/18_nets.ipynb) as the training step uses them."""
 import pytest
 import torch
 

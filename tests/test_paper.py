@@ -1,6 +1,7 @@
 """The deviations list (`epipolar_sfm.paper.DEVIATIONS`) against the code it describes: every restoring flag names a
-real setting and is what `TrainConfig.paper()` / `epipolar-sfm train --paper` apply, nothing else changes, every
-measure reads from its results file, every quote is the paper's, and the table keeps one cell per column."""
+real setting and is what `TrainConfig.paper()` / `epipolar-sfm train --paper` apply, nothing else changes, every quote
+is the paper's; and, by `epipolar_sfm.studies.deviations`, every flag is checked against the command line, every
+measure reads from its results file and the table keeps one cell per column."""
 import contextlib
 import dataclasses
 import io
@@ -10,8 +11,9 @@ import re
 import pytest
 
 from epipolar_sfm.core import repo_root
-from epipolar_sfm.paper import (DEVIATIONS, PAPER_VARIANTS, Deviation, Flag, Measure, deviations_markdown, flag_problems,
-                                measure_problems, paper_commands, paper_latex, paper_settings, quote_problems, read_measure)
+from epipolar_sfm.paper import (DEVIATIONS, PAPER_VARIANTS, Deviation, Flag, Measure, paper_commands, paper_latex, paper_settings,
+                                quote_problems)
+from epipolar_sfm.studies.deviations import deviations_markdown, flag_problems, measure_problems, read_measure
 from epipolar_sfm.config import TrainConfig
 from epipolar_sfm.trainer import config_from_args
 
@@ -63,8 +65,9 @@ def test_defaults_unchanged_and_the_docstring_names_the_exceptions():
 
 
 def test_paper_settings_refuse_what_is_not_the_paper():
-    with pytest.raises(ValueError, match="beyond the paper"): paper_settings("final+")
-    with pytest.raises(ValueError, match="beyond the paper"): TrainConfig.paper(variant="final+")
+    named = r"'final\+'.*" + ", ".join(PAPER_VARIANTS)               # the error names the variant and the paper's ones
+    with pytest.raises(ValueError, match=named): paper_settings("final+")
+    with pytest.raises(ValueError, match=named): TrainConfig.paper(variant="final+")
 
 
 def test_overrides_win_and_merge():

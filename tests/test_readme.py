@@ -67,3 +67,29 @@ def test_readme_links_resolve_and_point_nowhere_invented():
         elif not (ROOT / link.split("#")[0]).exists():
             bad.append(f"{link}: no such file in the repository")
     assert not bad, bad
+
+
+def test_python_section_imports_from_the_front_door():
+    "The README's Python section imports from `epipolar_sfm` itself, and every name it imports is there."
+    import importlib
+    text = (ROOT / "README.md").read_text()
+    start = text.index("## Python and export")
+    section = text[start:text.index("\n## ", start + 1)]
+    blocks = re.findall(r"```python\n(.*?)```", section, re.S)
+    imports = [l for b in blocks for l in b.splitlines() if l.startswith(("from ", "import "))]
+    assert imports and all(l.startswith("from epipolar_sfm import ") for l in imports), imports
+    pkg = importlib.import_module("epipolar_sfm")
+    for line in imports:
+        for name in line[len("from epipolar_sfm import "):].split(","):
+            name = name.strip()
+            assert name in pkg.__all__ and getattr(pkg, name) is not None, name
+
+
+def test_what_is_where_lists_every_notebook_once():
+    "The README's layout table names each numbered notebook once, in the order of their numbers (the order data flows)."
+    text = (ROOT / "README.md").read_text()
+    start = text.index("## What is where")
+    section = text[start:text.index("\n## ", start + 1)]
+    listed = re.findall(r"\[`(\d\d_\w+)`\]\(nbs/\1\.ipynb\)", section)
+    on_disk = sorted(p.stem for p in (ROOT / "nbs").glob("[0-9][0-9]_*.ipynb"))
+    assert listed == on_disk, (sorted(set(on_disk) - set(listed)), sorted(set(listed) - set(on_disk)))

@@ -47,7 +47,7 @@ def _markdown_outputs(nb: Path) -> list:
 
 def test_report_tables_are_what_its_code_renders_from_results():
     from epipolar_sfm.studies import report
-    shown = _markdown_outputs(ROOT / "nbs" / "45_report.ipynb")
+    shown = _markdown_outputs(ROOT / "nbs" / "46_report.ipynb")
     assert report.claim_markdown() in shown, "the report's claim table is not what claim_table renders from results/"
     assert report.provenance_markdown() in shown, "the report's provenance table is not what meta.json says"
     for f in report.studies():
@@ -74,8 +74,13 @@ def test_committed_study_tables_are_what_the_report_renders():
 
 
 def test_readme_is_a_front_page():
+    "The status box (every claim's verdict and the claims not measurable here) within the first 60 lines, a link to the report."
+    from epipolar_sfm.studies import report
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     lines = text.splitlines()
     assert len(lines) <= 230, f"README.md has {len(lines)} lines: results belong in the report"
-    first = "\n".join(lines[:60])
-    assert "reproduced" in first.lower() and "not measurable" in first.lower() and "45_report" in text
+    status = report.status_markdown().strip()
+    assert status in text, "README.md: no status box"
+    end = text[:text.index(status)].count("\n") + status.count("\n") + 1
+    assert end <= 60, f"README.md: the status box ends at line {end}, beyond the first 60"
+    assert re.search(r"\]\(nbs/\d+\w*_report\.ipynb\)", text), "README.md: no link to the report's notebook"

@@ -9,7 +9,9 @@ import pytest
 
 from epipolar_sfm import synthetic as syn
 from epipolar_sfm.kitti import read_depth_png
-from epipolar_sfm.synthetic import SyntheticStreet, cli_synth, make_synthetic_dataset
+from epipolar_sfm.street import cached_street, stop_segment
+from epipolar_sfm.street import SyntheticStreet
+from epipolar_sfm.synthetic import cli_synth, make_synthetic_dataset
 
 SIZE = (32, 104)
 
@@ -67,14 +69,14 @@ def test_a_crash_loses_nothing_and_a_rerun_resumes(tmp_path, monkeypatch):
         return real(self, i)
 
     monkeypatch.setattr(syn.SyntheticStreet, "render", flaky)
-    syn._street_cached.cache_clear()
+    cached_street.cache_clear()
     s = make_synthetic_dataset(out, 1, 4, size=SIZE, progress=False)
     assert s["written"] == 3 and [(q, i) for q, i, _ in s["failures"]] == [(0, 2)]
     assert "simulated crash" in s["failures"][0][2]
     assert not (out / "sequences/00/image_2/000002.png").exists()
     assert not [p for p in out.rglob(".*")]                          # no temporary files left behind
     monkeypatch.setattr(syn.SyntheticStreet, "render", real)
-    syn._street_cached.cache_clear()
+    cached_street.cache_clear()
     s = make_synthetic_dataset(out, 1, 4, size=SIZE, progress=False)
     assert (s["written"], s["skipped"], s["failures"]) == (1, 3, [])
 
@@ -86,10 +88,10 @@ def test_a_crash_loses_nothing_and_a_rerun_resumes(tmp_path, monkeypatch):
 def test_cli_reports_failed_frames(tmp_path, monkeypatch, capsys):
     real = syn.SyntheticStreet.render
     monkeypatch.setattr(syn.SyntheticStreet, "render", lambda self, i: (_ for _ in ()).throw(OSError("disk")) if i == 1 else real(self, i))
-    syn._street_cached.cache_clear()
+    cached_street.cache_clear()
     assert cli_synth(["--out", str(tmp_path / "d"), "--sequences", "1", "--frames", "3", "--size", "32x104", "--quiet"]) == 1
     assert "failed: sequence 00 frame 000001: OSError: disk" in capsys.readouterr().err
-    syn._street_cached.cache_clear()
+    cached_street.cache_clear()
 
 
 def test_other_settings_are_refused_overwrite_rewrites(tmp_path):
@@ -119,7 +121,7 @@ def test_longer_sequences_extend_shorter_ones(tmp_path):
     first = (out / "sequences/00/image_2/000002.png").read_bytes()
     s = make_synthetic_dataset(out, 1, 6, size=SIZE, progress=False)
     assert (s["written"], s["skipped"]) == (3, 3)
-    syn._street_cached.cache_clear()
+    cached_street.cache_clear()
     make_synthetic_dataset(tmp_path / "fresh", 1, 6, size=SIZE, progress=False)
     assert (tmp_path / "fresh/sequences/00/image_2/000002.png").read_bytes() == first
     assert np.loadtxt(out / "poses/00.txt").shape == (6, 12)
@@ -132,7 +134,7 @@ def test_cli_renders_hard_footage(tmp_path):
                         "--size", "32x104", "--speed-profile", "stop", "--follow", "--quiet"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    a0, a1, a2, a3 = syn.stop_segment(10)
+    a0, a1, a2, a3 = stop_segment(10)
     assert (a1, a2) == (4, 6)
     poses = np.loadtxt(out / "poses/00.txt").reshape(10, 3, 4)
     step = np.linalg.norm(np.diff(poses[:, :, 3], axis=0), axis=1)

@@ -1,6 +1,7 @@
 """`epipolar-sfm tables` end to end on tiny runs (every table and figure written, rows labelled, the LaTeX a well-formed
 tabular, a rerun reading the cached evaluations), the ablation table from a results folder, and bad input."""
 import json
+import re
 import subprocess
 
 import numpy as np
@@ -11,6 +12,11 @@ from epipolar_sfm.studies.tables import (REPORTED, check_latex_tabular, depth_ta
                                  run_config, train_command)
 
 PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _cache_counts(stdout: str) -> list:
+    "Per evaluation line of `epipolar-sfm tables`: (evaluations read from the cache, evaluations computed)."
+    return [(int(a), int(b)) for a, b in re.findall(r"(\d+) read from cache, (\d+) computed", stdout)]
 
 
 def run(*args, timeout=600):
@@ -34,7 +40,7 @@ def test_cli_writes_every_table_and_figure_then_reads_the_cache(tiny, tmp_path):
     args = ["tables", "--runs", *runs, "--out", out, "--data", data, "--odometry", data, "--sequences", "all"]
     r = run(*args)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.count("evaluations: 0 read from cache, 2 computed") == 2, r.stdout
+    assert _cache_counts(r.stdout) == [(0, 2)] * 2, r.stdout            # per table: 0 read from cache, 2 computed
     for name, n_reported in (("depth_table", 15), ("pose_table", 33)):
         for ext in ("md", "tex", "csv"):
             assert (out / f"{name}.{ext}").stat().st_size > 0, (name, ext)
@@ -62,7 +68,7 @@ def test_cli_writes_every_table_and_figure_then_reads_the_cache(tiny, tmp_path):
     before = {p.name: p.read_bytes() for p in out.glob("*.csv")}
     r2 = run(*args)
     assert r2.returncode == 0, r2.stdout + r2.stderr
-    assert r2.stdout.count("evaluations: 2 read from cache, 0 computed") == 2, r2.stdout
+    assert _cache_counts(r2.stdout) == [(2, 0)] * 2, r2.stdout
     assert {p.name: p.read_bytes() for p in out.glob("*.csv")} == before
 
 

@@ -21,7 +21,8 @@ SIZE = (64, 208)
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    from epipolar_sfm.data import KittiOdometry, build_cache
+    from epipolar_sfm.data import KittiOdometry
+    from epipolar_sfm.prepare import build_cache
     from epipolar_sfm.synthetic import make_synthetic_dataset
     root = tmp_path_factory.mktemp("world")
     make_synthetic_dataset(root, n_sequences=1, n_frames=10, size=SIZE, seed=1, progress=False)

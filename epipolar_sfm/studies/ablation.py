@@ -25,28 +25,32 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..core import atomic_path, atomic_write_text, folder_lock
-from ..data import KittiOdometry, build_cache
-from ..eval_depth import evaluate_depth, source_indices
+from ..data import KittiOdometry
+from ..depth_metrics import scale_depth
+from ..eval_depth import evaluate_depth
 from ..eval_pose import evaluate_pose
 from ..moving import GEOMETRY_JSON, with_geometry_row
 from ..nets import variant
 from ..kitti import read_depth_png, read_frame
 from ..synthetic import make_synthetic_dataset
 from ..config import TrainConfig
-from ..inference import load_checkpoint, predict_depth
+from ..inference import load_checkpoint, predict_depth, source_indices
+from ..prepare import build_cache
 from ..checkpoints import read_checkpoint
 from ..trainer import read_log
 from ..refine import refine_config
+from .provenance import write_meta
+from .stats import interval_verdict, paired_interval
 
 # %% auto #0
 __all__ = ['PRESETS', 'STUDY', 'SUMMARY_COLUMNS', 'PAPER_TABLE3', 'TERMS', 'CLAIMS', 'Preset', 'Job', 'study_jobs',
-           'make_benchmark', 'make_validation_world', 'job_config', 'run_jobs', 'evaluate_run', 'summarize_runs',
-           'ablation_markdown', 'betainc_reg', 't_cdf', 't_quantile', 'entry_config', 'config_diff', 'check_pair',
-           'study_entries', 'claim_pairs', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened',
-           'flattened_table', 'flattened_entries', 'learning_curves', 'depth_figure', 'real_source', 'make_real_test',
+           'make_benchmark', 'make_validation_world', 'job_config', 'run_finished', 'run_jobs', 'evaluate_run',
+           'summarize_runs', 'ablation_markdown', 'entry_config', 'config_diff', 'check_pair', 'study_entries',
+           'claim_pairs', 'paired_claims', 'claims_markdown', 'curves_frame', 'flattened', 'flattened_table',
+           'flattened_entries', 'learning_curves', 'depth_figure', 'real_source', 'make_real_test',
            'make_real_benchmark', 'evaluate_real_run', 'evaluate_pose_run', 'real_markdown', 'panel_grid',
-           'lidar_figure', 'machine_info', 'study_command', 'write_meta', 'preset_from_meta', 'study_tables',
-           'write_study_tables', 'run_real', 'run_ablation', 'cli_ablation']
+           'lidar_figure', 'study_command', 'preset_from_meta', 'study_tables', 'write_study_tables', 'run_real',
+           'run_ablation', 'cli_ablation']
 
 # %% ../../nbs/43_ablation.ipynb #f7e299fb
 @dataclass(frozen=True)
@@ -91,15 +95,13 @@ PRESETS = {
     # the paper's rows, the weight study and final+ on the synthetic world (see *Choosing the CPU budget*)
     "synthetic-cpu": Preset(lr=1e-3),
     # the paper's claims, paired: the entries the claims compare, 5 seeds each (the same seed = the same data order,
-    # augmentation and initial weights of the shared layers); 300 steps: its first 30 runs took 78 minutes, two at a
-    # time, on a 2.0 GHz 2-core Xeon (results/synthetic-cpu-claims/meta.json)
+    # augmentation and initial weights of the shared layers); 300 steps (what its runs took: results/synthetic-cpu-claims/meta.json)
     "synthetic-cpu-claims": Preset(lr=1e-3, steps=300, seeds=(0, 1, 2, 3, 4),
                                    study=("final", "first-order", "no-epi", "single-view", "sfmlearner smooth 0.005", "three-view",
                                           "final warm-up 100", "first-order warm-up 100")),
     # the smoothness claim (both regularisers warmed up) and ours vs SfMLearner at 10/3 the claims budget: 15 runs of
     # 1000 steps; the same --out as synthetic-cpu-claims continues those 300-step runs (same world, seeds and configs;
-    # `steps` may grow on a resume, see `train`): 78 minutes, two at a time, on a 2.0 GHz 2-core Xeon (its meta.json),
-    # about 7/10 of what the runs take from nothing
+    # `steps` may grow on a resume, see `train`; what it took: results/synthetic-cpu-long/meta.json)
     "synthetic-cpu-long": Preset(lr=1e-3, steps=1000, seeds=(0, 1, 2, 3, 4),
                                  study=("final warm-up 100", "first-order warm-up 100", "sfmlearner smooth 0.005")),
     # the paper's configuration at a budget where every entry learns: the claims' primary pairs (entries that differ in
@@ -117,8 +119,8 @@ PRESETS = {
                                         "final warm-up still flow")),
     # the paper's study: KITTI raw (Eigen-Zhou split), the paper's networks and schedule, one run at a time (DDP inside)
     # real frames: 35 KITTI-360 frames trained on, 15 held-out frames scored against their lidar; the paper's rows with
-    # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps took 15-19 minutes a `final` run in fp32, two
-    # at a time, on a 2.0 GHz 2-core Xeon (results/kitti360-cpu/results.csv); the pose row trains on the odometry slice
+    # 3 seeds, the two final+ rows (beyond the paper) with one; 1000 steps (what a run took: results/kitti360-cpu/
+    # results.csv and meta.json); the pose row trains on the odometry slice
     "kitti360-cpu": Preset(lr=1e-3, steps=1000, synthetic=False, frames="kitti360_slice", train_range=(3000, 3034),
                            test_range=(3035, 3049), study=("final", "no-epi", "sfmlearner smooth 0.005", "final+ tau 0.05", "final+", "final warm-up",
                                                            "final warm-up still"),
@@ -142,8 +144,7 @@ STUDY = [
     ("three-view", "three-view", {}, "first"),
     ("three-view-large", "three-view-large", {}, "first"),
     ("final+", "final+", {}, "first"),
-    # final+ with the auto-mask restricted to pixels the frames leave unchanged (e_id < 0.05; see `losses`): on the
-    # KITTI-360 slice at 208x64 a quarter of the pixels have e_id < 0.086 and half < 0.25 between neighbours
+    # final+ with the auto-mask restricted to pixels the frames leave nearly unchanged (e_id < 0.05; see `losses`)
     ("final+ tau 0.05", "final+", {"automask_threshold": 0.05}, "first"),
     # final with its regularisers ramped up from 0 over the first 300 steps (`LossConfig.reg_warmup_steps`, see `losses`)
     ("final warm-up", "final", {"reg_warmup_steps": 300}, "first"),
@@ -234,7 +235,8 @@ def job_config(job: Job, preset: Preset, train_root, val_root, runs_dir) -> Trai
                        val_every=(max(25, preset.steps // 10) if val_root is not None else ckpt_every) if preset.steps else None,
                        tensorboard="off", out=str(Path(runs_dir) / job.folder))
 
-def _done(run: Path, cfg: TrainConfig) -> bool:
+def run_finished(run: Path, cfg: TrainConfig) -> bool:
+    "Whether the run in folder `run` has trained all of `cfg`'s steps (its `last.pt` says so); an unreadable checkpoint: no."
     ck = run / "checkpoints" / "last.pt"
     if not ck.is_file() or not cfg.steps: return False
     with contextlib.suppress(Exception):
@@ -244,7 +246,7 @@ def _done(run: Path, cfg: TrainConfig) -> bool:
 def run_jobs(cfgs: list, parallel: int = 2, threads: int = 1, progress: bool = True) -> dict:
     """Train every config in a subprocess (`epipolar-sfm train --config`), `parallel` at once with `threads` torch
     threads each; a finished run is skipped, an interrupted one resumes. Returns {run folder: exit code}."""
-    todo = [c for c in cfgs if not _done(Path(c.out), c)]
+    todo = [c for c in cfgs if not run_finished(Path(c.out), c)]
     env = dict(os.environ)
     if threads: env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     status, running = {str(c.out): 0 for c in cfgs if c not in todo}, {}
@@ -363,46 +365,6 @@ def ablation_markdown(summary, preset_name: str, command: str, budget: str) -> s
 
 
 # %% ../../nbs/43_ablation.ipynb #c1a1a002
-def _betacf(a: float, b: float, x: float) -> float:
-    "Continued fraction of the incomplete beta function (modified Lentz)."
-    tiny, qab, qap, qam = 1e-300, a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny); h = d
-    for m in range(1, 300):
-        m2 = 2 * m
-        for aa in (m * (b - m) * x / ((qam + m2) * (a + m2)), -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
-            d = 1.0 + aa * d; d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + aa / c; c = c if abs(c) > tiny else tiny
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-15: break
-    return h
-
-def betainc_reg(a: float, b: float, x: float) -> float:
-    "The regularized incomplete beta function I_x(a, b), 0 <= x <= 1."
-    if x <= 0: return 0.0
-    if x >= 1: return 1.0
-    lbt = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
-    if x < (a + 1) / (a + b + 2): return math.exp(lbt) * _betacf(a, b, x) / a
-    return 1.0 - math.exp(lbt) * _betacf(b, a, 1 - x) / b
-
-def t_cdf(t: float, df: float) -> float:
-    "Student-t CDF with `df` degrees of freedom."
-    p = 0.5 * betainc_reg(df / 2, 0.5, df / (df + t * t))
-    return 1 - p if t > 0 else p
-
-def t_quantile(q: float, df: float) -> float:
-    "The `q` quantile of Student's t with `df` degrees of freedom (bisection on `t_cdf`)."
-    if not 0 < q < 1: raise ValueError(f"q: expected 0 < q < 1, got {q}")
-    if not df > 0: raise ValueError(f"df: expected > 0, got {df}")
-    hi = 1.0
-    while t_cdf(hi, df) < max(q, 1 - q): hi *= 2         # a bracket wide enough for any q (df 1: 31821 at 0.99999)
-    lo = -hi
-    for _ in range(200):
-        mid = (lo + hi) / 2
-        if t_cdf(mid, df) < q: lo = mid
-        else: hi = mid
-    return (lo + hi) / 2
-
 # The paper's claims, each about one term of the method: (claim, term, A's variant, B's variant). "A beats B" holds
 # when the whole t-interval of A - B (lower is better) is below 0. A pair of a study's entries speaks to a claim when
 # their variants are the claim's and their full configurations differ in the claim's term alone (`claim_pairs`).
@@ -502,13 +464,10 @@ def paired_claims(rows, measure: str = "depth_abs_rel", claims=None, level: floa
         B = df[df.name == b].set_index("seed")[measure] if measure in df else pd.Series(dtype=float)
         seeds = sorted(set(A.dropna().index) & set(B.dropna().index))
         d = np.array([float(A[s]) - float(B[s]) for s in seeds])
+        iv = paired_interval(d, level)
         r = dict(claim=claim, A=a, B=b, differs=what, term=pr["term"], changes=pr["changes"], primary=pr["primary"], measure=measure, pairs=len(seeds), seeds=" ".join(map(str, seeds)),
-                 diffs=" ".join(f"{x:+.4f}" for x in d), mean=float(d.mean()) if len(d) else float("nan"),
-                 std=float(d.std(ddof=1)) if len(d) > 1 else float("nan"), lo=float("nan"), hi=float("nan"))
-        if len(d) > 1:
-            half = t_quantile(0.5 + level / 2, len(d) - 1) * r["std"] / math.sqrt(len(d))
-            r["lo"], r["hi"] = r["mean"] - half, r["mean"] + half
-        r["verdict"] = ("holds" if r["hi"] < 0 else "reversed" if r["lo"] > 0 else "undecided") if len(d) > 1 else "undecided"
+                 diffs=" ".join(f"{x:+.4f}" for x in d), mean=iv["mean"], std=iv["std"], lo=iv["lo"], hi=iv["hi"])
+        r["verdict"] = interval_verdict(r["lo"], r["hi"])
         va, vb = (ents.get(n, (n,))[0] for n in (a, b))     # the paper's rows are its variants
         pa, pb = PAPER_TABLE3.get(va), PAPER_TABLE3.get(vb)
         r["paper_diff"] = pa[0] - pb[0] if (pa and pb and measure == "depth_abs_rel") else float("nan")
@@ -647,7 +606,7 @@ def depth_figure(runs: dict, test_root, path, frames=(5, 20, 35), cmap: str = "m
         for name, m in models.items():
             srcs = [read_frame(seq.frames[j]) for j in source_indices(f, len(seq), m.n_views)]
             D = predict_depth(m, img, (srcs[0] if m.n_views == 2 else srcs) if m.n_views > 1 else None)
-            D = D * np.nanmedian(np.where(gt > 0, gt, np.nan)) / np.median(D)       # median scaling, as evaluated
+            D = scale_depth(gt, D, max_depth=None, clip=False).pred                 # median scaling, as evaluated
             panels.append((name, 1 / D, (lo, hi)))
         for j, (title, x, rng) in enumerate(panels):
             ax = axes[i, j]
@@ -678,7 +637,9 @@ def real_source(preset: Preset, data=None) -> Path:
 
 def _prepared_copy(dst: Path, frames: list, K, preset: Preset, workers, progress) -> Path:
     "`frames` copied into folder `dst` with K.txt and prepared as `epipolar-sfm prepare` does (resumable)."
-    from epipolar_sfm.data import FrameFolder, fivepoint_size, write_K_file, write_frame_store
+    from epipolar_sfm.data import FrameFolder, write_K_file
+    from epipolar_sfm.prepare import fivepoint_size
+    from epipolar_sfm.frame_store import write_frame_store
     dst.mkdir(parents=True, exist_ok=True)
     for f in frames:
         if not (dst / f.name).exists(): shutil.copyfile(f, dst / f.name)
@@ -711,7 +672,8 @@ def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0,
     the held-out frames are scored in the source folder itself (their 2-view partner is the frame before, which may
     be a training frame: an image, never its depth). With `preset.pose_data`, a copy of that odometry tree, prepared,
     for the pose row. Resumable. Returns (train root, source folder, frame selection of the test, pose root or None)."""
-    from epipolar_sfm.data import fivepoint_size, write_frame_store
+    from epipolar_sfm.prepare import fivepoint_size
+    from epipolar_sfm.frame_store import write_frame_store
     from epipolar_sfm.core import fixture
     out = Path(out)
     src = real_source(preset, data)
@@ -859,31 +821,11 @@ def lidar_figure(runs: dict, src, frames, path, cmap: str = "magma") -> Path:
         for name, m in models.items():
             srcs = [read_frame(seq.frames[k]) for k in source_indices(f, len(seq), m.n_views)]
             D = predict_depth(m, img, (srcs[0] if m.n_views == 2 else srcs) if m.n_views > 1 else None)
-            if D.shape != gt.shape: D = cv2.resize(D, gt.shape[::-1], interpolation=cv2.INTER_LINEAR)
-            D = D * np.median(gt[ok]) / np.median(D[ok])
+            D = scale_depth(gt, D, clip=False).pred                             # median scaling to the lidar, as evaluated
             rows[name].append(colour(1 / D))
     return panel_grid(rows, [Path(str(seq.frames[f])).stem for f in idx], path)
 
 # %% ../../nbs/43_ablation.ipynb #a7e0c002
-def machine_info() -> dict:
-    """Where this process runs: `commit`, the short git hash of the checkout the package is imported from, with
-    `-dirty` when its tracked files have changes that are not committed (None outside a git checkout, or without git); `cpu`, the CPU model (/proc/cpuinfo's "model name", else `platform.processor()`,
-    else None); `cores`, `os.cpu_count()`."""
-    import platform
-    import epipolar_sfm
-    commit = None
-    with contextlib.suppress(OSError, subprocess.SubprocessError):
-        r = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7", "--match", "no-tags"], cwd=Path(epipolar_sfm.__file__).resolve().parent,
-                           capture_output=True, text=True, timeout=10)
-        if r.returncode == 0: commit = r.stdout.strip() or None
-    cpu = None
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip() or None
-                break
-    return dict(commit=commit, cpu=cpu or platform.processor() or None, cores=os.cpu_count())
-
 def study_command(preset: str, seeds=None, only=None, results=None, world_seed: int = 0, data=None, steps=None) -> str:
     """The command that reproduces a study from nothing: `epipolar-sfm ablation --preset PRESET` with the `--seeds`,
     `--only`, `--world-seed`, `--data` and `--steps` an invocation set, `--out runs/PRESET`, and `--results` relative to
@@ -906,43 +848,6 @@ def _preset_name(preset) -> str | None:
     "The name of `preset` in PRESETS (a name, or a Preset equal to one of them), else None."
     if isinstance(preset, str): return preset if preset in PRESETS else None
     return next((k for k, v in PRESETS.items() if v == preset), None)
-
-def _invocations(path: Path) -> list:
-    "The invocations recorded in the meta.json at `path` ([] when absent; one, rebuilt, from a meta.json without them)."
-    if not path.is_file(): return []
-    try: m = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e}); repair or remove it and rerun (finished runs are kept)") from None
-    if "invocations" in m: return list(m["invocations"])
-    if m.get("seconds") is None: return []
-    p = m.get("preset") or {}
-    return [dict(date=None, commit=None, cpu=None, threads=p.get("threads"), parallel=p.get("parallel"), cores=None,
-                 seconds=float(m["seconds"]), argv=m.get("command"))]
-
-def write_meta(folders, base: dict, command: str, seconds: float, argv: str | None, p: Preset) -> dict:
-    """Write the study's `meta.json` atomically into every folder of `folders` (its out folder, and its results folder
-    when there is one): `base` (preset, seeds, world seed), `command` (what reproduces the study from nothing),
-    `invocations` (those of the meta.json files already there, merged, in date order, and this one: `machine_info()`,
-    `p`'s torch threads per run and runs at a time, `seconds`, the literal command line `argv`) and `minutes` (the
-    invocations' seconds summed, over 60). Returns what it wrote."""
-    from datetime import datetime, timezone
-    folders = [Path(f) for f in folders]
-    seen, invs = set(), []
-    for f in folders:
-        for inv in _invocations(f / "meta.json"):
-            key = json.dumps(inv, sort_keys=True)
-            if key not in seen: seen.add(key); invs.append(inv)
-    invs.sort(key=lambda i: i.get("date") or "")                     # stable: undated ones first, in their order
-    m = machine_info()
-    invs.append(dict(date=datetime.now(timezone.utc).isoformat(timespec="seconds"), commit=m["commit"], cpu=m["cpu"],
-                     threads=int(p.threads), parallel=int(p.parallel), cores=m["cores"], seconds=float(seconds), argv=argv))
-    meta = {**base, "command": command, "invocations": invs,
-            "minutes": sum(float(i["seconds"]) for i in invs if i.get("seconds") is not None) / 60}
-    text = json.dumps(meta, indent=1) + "\n"
-    for f in folders:
-        f.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(f / "meta.json", text)
-    return meta
 
 
 # %% ../../nbs/43_ablation.ipynb #a7e0c009

@@ -18,9 +18,13 @@ import numpy as np
 import pandas as pd
 
 from .ablation import PAPER_TABLE3, PRESETS, STUDY, Job, cli_ablation, evaluate_run
-from ..core import atomic_path, atomic_write_text
-from ..data import KittiOdometry, build_cache, detect_layout
-from ..eval_depth import METRICS, METRIC_NAMES, VelodyneGT, evaluate_depth, resize_depth, source_indices
+from ..core import atomic_path, atomic_write_text, markdown_table, md_cell
+from ..data import KittiOdometry, detect_layout
+from ..prepare import build_cache
+from ..eval_depth import METRICS, METRIC_NAMES, evaluate_depth
+from ..depth_truth import VelodyneGT
+from ..depth_metrics import resize_depth, scale_depth
+from ..inference import source_indices
 from ..eval_pose import evaluate_pose, predict_snippets, trajectory_from_snippets
 from ..kitti import read_depth_png, read_frame, read_poses
 from ..synthetic import make_synthetic_dataset
@@ -104,7 +108,7 @@ def paper_ablation_rows() -> list:
             for k in ("sfmlearner", "no-epi", "single-view", "first-order", "final")]
 
 # %% ../../nbs/44_tables.ipynb #8a676ea4
-_NOT_IN_COMMAND = ("data", "variant", "out", "progress", "tensorboard", "debug_nan_steps")
+_NOT_IN_COMMAND = ("data", "variant", "out", "progress", "tensorboard")
 
 def check_runs(runs) -> list:
     "Run folders (or checkpoint files) as Paths; FileNotFoundError naming the first that is missing or holds no checkpoint."
@@ -251,8 +255,6 @@ def table_cells(df: pd.DataFrame, digits=None) -> tuple:
         rows.append(out)
     return [str(c) for c in cols], rows, notes
 
-def _md_cell(s: str) -> str: return s.replace("|", "\\|").replace("\n", " ")
-
 def _command_in_code(note: str, fmt) -> str:
     "The note with its command part formatted by `fmt` (backticks in Markdown, texttt in LaTeX)."
     m = re.search(r"; command: (.*)\)$", note, re.S)
@@ -262,11 +264,10 @@ def table_markdown(df: pd.DataFrame, caption: str | None = None, digits=None) ->
     "The table as Markdown: the caption, the table, then one note per measured label."
     head, rows, notes = table_cells(df, digits)
     caption = df.attrs.get("caption") if caption is None else caption
-    lines = ([caption, ""] if caption else []) + ["| " + " | ".join(map(_md_cell, head)) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(map(_md_cell, r)) + " |" for r in rows]
+    lines = ([caption, ""] if caption else []) + [markdown_table(rows, head)]
     if notes:
         lines.append("")
-        lines += [f"[{k}] " + _md_cell(_command_in_code(n, lambda c: f"`{c}`")) + "  " for k, n in enumerate(notes, 1)]
+        lines += [f"[{k}] " + md_cell(_command_in_code(n, lambda c: f"`{c}`")) + "  " for k, n in enumerate(notes, 1)]
     return "\n".join(lines) + "\n"
 
 def table_latex(df: pd.DataFrame, caption: str | None = None, digits=None, label: str | None = None) -> str:
@@ -629,9 +630,8 @@ def scaled_prediction(model, item: dict, max_depth: float = 80.0) -> dict:
     gt = np.asarray(item["gt"](), dtype=np.float32)
     if D.shape != gt.shape: D = resize_depth(D, gt.shape)
     if img.shape[:2] != gt.shape: img = cv2.resize(img, gt.shape[::-1], interpolation=cv2.INTER_AREA)
-    valid = np.isfinite(gt) & (gt > 1e-3) & (gt < max_depth)
-    if valid.any(): D = D * float(np.median(gt[valid]) / np.median(D[valid]))
-    return dict(image=img, gt=gt, pred=np.clip(D, 1e-3, max_depth), valid=valid)
+    s = scale_depth(gt, D, max_depth=max_depth) or scale_depth(gt, D, "none", max_depth=max_depth, min_pixels=0)
+    return dict(image=img, gt=gt, pred=s.pred, valid=s.valid)
 
 def _figure(rows: int, cols: int, panel_w: float, panel_h: float, extra_h: float = 0.35):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
