@@ -202,6 +202,7 @@ def scale_error_summary(rows: list) -> dict:
     return dict(median_abs=float(np.median(np.abs(e))), median=float(np.median(e)), within_10=float(np.mean(np.abs(e) <= 0.1)),
                 n_within_10=int(np.sum(np.abs(e) <= 0.1)), n=int(e.size))
 
+# %% ../nbs/21_depth_metrics.ipynb #7efd71b7
 class DepthAccumulator:
     """The Eigen protocol, one image at a time: `add(gt, pred, subsets)`, then `result()`.
 
@@ -275,7 +276,6 @@ class DepthAccumulator:
         if self.scaling != "median": out["scale_error"] = scale_error_summary(self.rows)
         if self.keep_per_image: out["per_image"] = self.rows
         return out
-
 
 # %% ../nbs/21_depth_metrics.ipynb #d570c040
 def evaluate_depth_maps(gts, preds, min_depth: float = 1e-3, max_depth: float = 80.0, crop: str | None = "garg",

@@ -231,6 +231,7 @@ LOSS_VARIANTS = {
     "final+": LossConfig(min_reprojection=True, automask=True),
 }
 
+# %% ../nbs/17_losses.ipynb #8d3a4dd6
 def loss_variant(name: str) -> LossConfig:
     "The `LossConfig` of a named variant (see `LOSS_VARIANTS`)."
     if name not in LOSS_VARIANTS:
@@ -322,13 +323,13 @@ def _checked_inputs(target, sources, disps, poses, K, E, E_ok, cfg, prior_T, kee
         keep = keep.bool()
     return _LossInputs(B, H, W, S, target, list(sources), passes, poses, K, E, E_ok, prior_T, keep)
 
+# %% ../nbs/17_losses.ipynb #3c65426e
 def _float32(x: _LossInputs, cfg: LossConfig) -> _LossInputs:
     "The images, depths, poses, K (contiguous) and E (None without the epipolar weight) of `x` in float32."
     f32 = lambda t: t.float()
     return dataclasses.replace(x, target=f32(x.target), sources=[f32(s) for s in x.sources], poses=f32(x.poses),
                                K=f32(x.K).contiguous(), passes=[[f32(d) for d in p] for p in x.passes],
                                E=f32(x.E) if cfg.epipolar else None)
-
 
 # %% ../nbs/17_losses.ipynb #bbd440d6
 def _dssim_map(tgt, tgt_stats, ys, G, B, C, h, w_):

@@ -220,6 +220,7 @@ def pair_caveat(r) -> str:
     return "; ".join(x for x in (f"differs in {r['differs']}", f"beyond the paper: {r['changes']}" if r["changes"] else "",
                                   f"both trained with {r['beyond']}" if r["beyond"] else "", _left_text(r)) if x)
 
+# %% ../../nbs/46_report.ipynb #a030592d
 def claim_table(root=None) -> "pd.DataFrame":
     """The report's claim table. Per claim of `ablation.CLAIMS`, its **primary** row: the pair of the paper's
     configuration (neither entry changes anything, `ablation.claim_pairs`) on the synthetic world at the largest budget
@@ -287,7 +288,6 @@ def status_markdown(root=None) -> str:
     df["here"] = [f"{e}" + (f" ({s.split(':')[0]})" if s else "") for e, s in zip(df["evidence"], df["setting"])]
     return lead + markdown_table(df, ["claim", "paper", "here", "verdict"], ["claim", "the paper (KITTI)", "measured here (study)", "verdict"],
                                   cell=_text_cell) + "\n"
-
 
 # %% ../../nbs/46_report.ipynb #5f02cc4b
 KITTI_SERIAL = ("prepare:motion", "prepare:footage", "prepare:store", "prepare:eigen_gt")   # prepare's main process
