@@ -75,6 +75,7 @@ def road_profile(run: str, data: Path, frames, mount: dict, bands=np.linspace(0.
     from epipolar_sfm.geometry import resize_intrinsics
     from epipolar_sfm.kitti import read_frames
     from epipolar_sfm.metric import backproject, camera_height_scale
+    from epipolar_sfm.depth_metrics import scale_depth
     model = load_model(run)
     seq = FrameFolder(data).sequences[0]
     prof, tilts = [], []
@@ -83,7 +84,7 @@ def road_profile(run: str, data: Path, frames, mount: dict, bands=np.linspace(0.
             ims = read_frames([s.frames[i]] + [s.frames[j] for j in source_indices(i, len(s), model.n_views)])
             pred = predict_depth_batch(model, [ims[0]], [ims[1:]])[0]
             g = read_gt_depth(s.depth[i], s.depth_scale); v = g > 0
-            pr = resize_depth(pred, g.shape); r = np.median(g[v]) / np.median(pr[v])
+            pr = resize_depth(pred, g.shape); r = scale_depth(g, pred, max_depth=None, clip=False).ratio   # per-image median
             lf = camera_height_scale(g, s.K, 1.0, valid=v)
             road = v & (np.abs(backproject(g, s.K) @ lf["normal"] - lf["height"]) <= 0.02 * lf["height"])
             H = g.shape[0]

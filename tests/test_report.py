@@ -84,3 +84,18 @@ def test_readme_is_a_front_page():
     end = text[:text.index(status)].count("\n") + status.count("\n") + 1
     assert end <= 60, f"README.md: the status box ends at line {end}, beyond the first 60"
     assert re.search(r"\]\(nbs/\d+\w*_report\.ipynb\)", text), "README.md: no link to the report's notebook"
+
+
+def test_readme_kitti_figures_are_the_kitti_size_study():
+    "README's *Training on KITTI* figures (hours, pairs, disk, memory) are what results/kitti-size extrapolates."
+    import pandas as pd
+    from epipolar_sfm.studies import report
+    folder = ROOT / "results" / "kitti-size"
+    if not (folder / "stages.csv").is_file(): pytest.skip("no results/kitti-size")
+    e = report.kitti_size_extrapolation(pd.read_csv(folder / "stages.csv", dtype=str))
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## Training on KITTI"):text.index("\n## ", text.index("## Training on KITTI") + 1)]
+    assert f"about {e['hours'][2]:.1f} h on 2 cores" in section and f"about {e['hours'][16]:.1f} h on 16" in section
+    assert f"about {round(e['pairs'] / 500) * 500:,} five-point pairs" in section
+    assert f"about {e['disk_gb']:.0f} GB" in section and f"about {e['peak_rss_mb'] / 1024:.1f} GB of memory" in section
+    assert f"from {100 * e['fraction']:g}%" in section
