@@ -202,7 +202,7 @@ def scale_error_summary(rows: list) -> dict:
     return dict(median_abs=float(np.median(np.abs(e))), median=float(np.median(e)), within_10=float(np.mean(np.abs(e) <= 0.1)),
                 n_within_10=int(np.sum(np.abs(e) <= 0.1)), n=int(e.size))
 
-# %% ../nbs/21_depth_metrics.ipynb #7efd71b7
+# %% ../nbs/21_depth_metrics.ipynb #c73cd254
 class DepthAccumulator:
     """The Eigen protocol, one image at a time: `add(gt, pred, subsets)`, then `result()`.
 

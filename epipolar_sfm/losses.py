@@ -231,7 +231,7 @@ LOSS_VARIANTS = {
     "final+": LossConfig(min_reprojection=True, automask=True),
 }
 
-# %% ../nbs/17_losses.ipynb #8d3a4dd6
+# %% ../nbs/17_losses.ipynb #3a983d87
 def loss_variant(name: str) -> LossConfig:
     "The `LossConfig` of a named variant (see `LOSS_VARIANTS`)."
     if name not in LOSS_VARIANTS:
@@ -323,7 +323,7 @@ def _checked_inputs(target, sources, disps, poses, K, E, E_ok, cfg, prior_T, kee
         keep = keep.bool()
     return _LossInputs(B, H, W, S, target, list(sources), passes, poses, K, E, E_ok, prior_T, keep)
 
-# %% ../nbs/17_losses.ipynb #3c65426e
+# %% ../nbs/17_losses.ipynb #1cbf3bbd
 def _float32(x: _LossInputs, cfg: LossConfig) -> _LossInputs:
     "The images, depths, poses, K (contiguous) and E (None without the epipolar weight) of `x` in float32."
     f32 = lambda t: t.float()

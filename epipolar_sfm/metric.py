@@ -59,7 +59,7 @@ def _plane_tls(P: np.ndarray) -> tuple:
 
 SAMPLE_CONE_DEG = 20.0    # a sample outside a narrower cone but within this angle of the axis gives the axis' plane
 
-# %% ../nbs/23_metric.ipynb #202f18a2
+# %% ../nbs/23_metric.ipynb #3a7012b9
 def fit_ground_plane(points, max_tilt_deg: float = 20.0, inlier_tol: float = 0.02, iters: int = 200, seed: int = 0,
                      max_points: int = 20000, refine_iters: int = 20, min_inliers: float = 0.05, cost: str = "msac",
                      axis=(0.0, 1.0, 0.0)) -> dict:

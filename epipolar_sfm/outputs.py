@@ -203,7 +203,7 @@ def read_ply_header(path) -> dict:
     fmt, elements, comments, _ = _ply_header(path, head)
     return dict(format=fmt, elements={e: n for e, n, _ in elements}, comments=comments)
 
-# %% ../nbs/25_outputs.ipynb #79cf612f
+# %% ../nbs/25_outputs.ipynb #295a40f0
 def read_ply(path) -> tuple:
     """`(points (N, 3) float32, colors (N, 3) uint8 or None)` of the `vertex` element of a PLY file (ascii or binary):
     `x y z`, and `red green blue` (uchar, or float in [0, 1]) where present. ValueError naming the file otherwise."""
@@ -318,7 +318,7 @@ def view_intrinsics(size, fov: float = 60.0) -> np.ndarray:
     f = (W / 2) / math.tan(math.radians(fov) / 2)
     return np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
 
-# %% ../nbs/25_outputs.ipynb #a2e0cc34
+# %% ../nbs/25_outputs.ipynb #253b0297
 def render_points(points, colors=None, size=(480, 640), view=None, K=None, point_size: int = 1, radius=None,
                   background=(255, 255, 255), near: float = 1e-3, return_depth: bool = False):
     """uint8 RGB `(H, W, 3)` picture of `points` (N, 3) coloured `colors` (N, 3) uint8 (grey without), seen by a camera
@@ -449,7 +449,7 @@ class DepthVideo:
         else: self.abandon()
         return False
 
-# %% ../nbs/25_outputs.ipynb #3e87f9b5
+# %% ../nbs/25_outputs.ipynb #7f3c2192
 def write_depth_video(out, pairs, fps: float = 10.0, cmap: str = "magma", progress: bool = True, total: int | None = None,
                       fourcc: str = "mp4v") -> Path | None:
     """Write the `(image, depth)` pairs (any iterable; `(image, depth, invalid)` triples grey the invalid pixels) as a

@@ -454,7 +454,7 @@ def train(cfg: TrainConfig, return_nets: bool = False, _nan_attempts=()):
         out = _train(cfg, rank, world, device, frozenset(_nan_attempts))
     return out if return_nets else out[0]
 
-# %% ../nbs/22_trainer.ipynb #2a9112bf
+# %% ../nbs/22_trainer.ipynb #511b74fa
 def _train(cfg: TrainConfig, rank: int, world: int, device, nan_attempts: frozenset) -> tuple:
     distributed, is0 = world > 1, rank == 0
     cfg = footage_config(cfg, verbose=is0)                                 # 0. the loss this footage needs
@@ -534,7 +534,7 @@ def _train(cfg: TrainConfig, rank: int, world: int, device, nan_attempts: frozen
     if distributed: dist.barrier()
     return run, nets
 
-# %% ../nbs/22_trainer.ipynb #ac2446da
+# %% ../nbs/22_trainer.ipynb #00cb0e86
 def _out_of_time(report: Reporter, cfg: TrainConfig, distributed: bool, device) -> bool:
     """Whether the run has used its `time_limit_min`. Alone, a clock reading (no tensor, no device sync on the hot path);
     under DDP rank 0's clock decides for every rank alike (one broadcast a step, so no rank waits alone)."""

@@ -170,7 +170,7 @@ STUDY = [
     ("final sampson", "final", {"epipolar_residual": "sampson", "epipolar_scale": 1.0}, "all"),
 ]
 
-# %% ../../nbs/43_ablation.ipynb #0d9dc77b
+# %% ../../nbs/43_ablation.ipynb #1d5389e0
 @dataclass(frozen=True)
 class Job:
     "One training run of the study."
@@ -426,7 +426,7 @@ def study_entries(rows) -> dict:
         if var is not None: out.setdefault(name, (var, _overrides(loss), train))
     return out
 
-# %% ../../nbs/43_ablation.ipynb #60a553dc
+# %% ../../nbs/43_ablation.ipynb #af78e9c0
 def claim_pairs(rows) -> list:
     """Every pair of a study's entries (results.csv rows) that tests a claim of `CLAIMS`: A's and B's variants are the
     claim's and their configurations differ in its term alone (`check_pair`). One dict per pair: claim, term, A, B,
@@ -548,7 +548,7 @@ def flattened_entries(curves, last: float = 0.2, tol: float = 0.02) -> "pd.DataF
                          change_last_fifth=f["signed_change"], flattened=f["flattened"]))
     return pd.DataFrame(rows)
 
-# %% ../../nbs/43_ablation.ipynb #5b9f2481
+# %% ../../nbs/43_ablation.ipynb #0f76d088
 def learning_curves(curves, path, dpi: int = 110) -> Path:
     """One figure from a `curves_frame`: validation Abs Rel (top) and moving-pixel Abs Rel (bottom) against the step
     (left) and the wall time (right); a thin line per seed, the mean over seeds bold, one colour per study entry."""
@@ -695,7 +695,7 @@ def make_real_benchmark(out, preset: Preset, data=None, workers: int | None = 0,
                 write_frame_store(s, tuple(preset.size), progress=progress)
     return train, src, f"{preset.test_range[0]}-{preset.test_range[1]}", pose_root
 
-# %% ../../nbs/43_ablation.ipynb #9c10dd97
+# %% ../../nbs/43_ablation.ipynb #789ca2e7
 def evaluate_real_run(run, src, frames: str, preset: Preset) -> dict:
     "Depth of a run's last checkpoint on the held-out frames of a real-frames preset, against their lidar."
     run = Path(run)
@@ -769,7 +769,7 @@ def _grid_rects(nrows: int, ncols: int, aspect: float, width_in: float = 9.0, la
              for i in range(nrows) for j in range(ncols)}
     return width_in, height, rects
 
-# %% ../../nbs/43_ablation.ipynb #6f79c197
+# %% ../../nbs/43_ablation.ipynb #afd23a8d
 def panel_grid(rows: dict, col_titles, path, width_in: float = 9.0, dpi: int = 120) -> Path:
     """A figure that reads at a page's width: one row per entry of `rows` (its name, wrapped, on the left; its value a
     list of images, (H, W, 3) floats in [0, 1] or uint8, one per column), one column per `col_titles`; PNG, atomic."""
@@ -995,7 +995,7 @@ def run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", se
     with folder_lock(out, "epipolar-sfm ablation"):      # one study per folder: a second one gets one line, exit 1
         return _run_ablation(out, preset, seeds, world_seed, data, only, results, command, progress, argv)
 
-# %% ../../nbs/43_ablation.ipynb #d8df6b76
+# %% ../../nbs/43_ablation.ipynb #02d5443e
 def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", seeds=None, world_seed: int = 0, data=None,
                  only=None, results=None, command: str = "", progress: bool = True, argv: str | None = None) -> dict:
     "`run_ablation` inside its folder lock."
@@ -1067,7 +1067,7 @@ def _run_ablation(out="runs/ablation", preset: str | Preset = "synthetic-cpu", s
         res.update(summary=summary, table=md)
     return res
 
-# %% ../../nbs/43_ablation.ipynb #8b6d8d85
+# %% ../../nbs/43_ablation.ipynb #ae975495
 def cli_ablation(argv: list[str] | None = None) -> int:
     "`epipolar-sfm ablation`: the ablation study (Table 3 and beyond) on the synthetic world or on KITTI."
     ap = argparse.ArgumentParser(prog="epipolar-sfm ablation", description=cli_ablation.__doc__)

@@ -220,7 +220,7 @@ def pair_caveat(r) -> str:
     return "; ".join(x for x in (f"differs in {r['differs']}", f"beyond the paper: {r['changes']}" if r["changes"] else "",
                                   f"both trained with {r['beyond']}" if r["beyond"] else "", _left_text(r)) if x)
 
-# %% ../../nbs/46_report.ipynb #a030592d
+# %% ../../nbs/46_report.ipynb #f622cc46
 def claim_table(root=None) -> "pd.DataFrame":
     """The report's claim table. Per claim of `ablation.CLAIMS`, its **primary** row: the pair of the paper's
     configuration (neither entry changes anything, `ablation.claim_pairs`) on the synthetic world at the largest budget

@@ -182,7 +182,7 @@ def train_command(cfg) -> str:
         else: parts += [flag, str(v)]
     return " ".join(shlex.quote(p) for p in parts)
 
-# %% ../../nbs/44_tables.ipynb #8e06e45c
+# %% ../../nbs/44_tables.ipynb #4428d7c4
 def run_budget(cfg, step=None) -> str:
     "'2 steps, batch 2, 208x64, width 0.125' from a run's config (dict or `TrainConfig`); the checkpoint's step when it differs."
     d = cfg.to_dict() if isinstance(cfg, TrainConfig) else dict(cfg)
@@ -293,7 +293,7 @@ def table_latex(df: pd.DataFrame, caption: str | None = None, digits=None, label
     out.append(r"\end{table}")
     return "\n".join(out) + "\n"
 
-# %% ../../nbs/44_tables.ipynb #4ede9013
+# %% ../../nbs/44_tables.ipynb #3f94d061
 def write_table(df: pd.DataFrame, out, name: str, caption: str | None = None, digits=None) -> dict:
     "Write `out/name.md`, `.tex` and `.csv` atomically; returns {'md', 'tex', 'csv': Path}."
     if not isinstance(df, pd.DataFrame): raise ValueError(f"df: expected a pandas DataFrame, got {type(df).__name__}")
@@ -514,7 +514,7 @@ def read_ablation_results(folder) -> tuple:
         raise FileNotFoundError(f"{folder}: no results.csv or summary.csv (written by `epipolar-sfm ablation --results {folder}`)")
     return rows, _ablation_label(meta, folder)
 
-# %% ../../nbs/44_tables.ipynb #7ea87abd
+# %% ../../nbs/44_tables.ipynb #925f9088
 def ablation_table(source, data=None, paper: bool = True) -> pd.DataFrame:
     """Table 3: the paper's rows, then the measured study entries (mean ± std over seeds), the constant-depth baseline
     and the five-point ATDE. `source`: a results folder (results.csv, meta.json) or a list of run folders of the
@@ -636,7 +636,7 @@ def scaled_prediction(model, item: dict, max_depth: float = 80.0) -> dict:
     s = scale_depth(gt, D, max_depth=max_depth) or scale_depth(gt, D, "none", max_depth=max_depth, min_pixels=0)
     return dict(image=img, gt=gt, pred=s.pred, valid=s.valid)
 
-# %% ../../nbs/44_tables.ipynb #65c699d2
+# %% ../../nbs/44_tables.ipynb #825c3a63
 def _figure(rows: int, cols: int, panel_w: float, panel_h: float, extra_h: float = 0.35):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
