@@ -31,7 +31,9 @@ def __getattr__(name: str):
     globals()[name] = value
     return value
 
-def __dir__(): return sorted({*globals(), *_FRONT_DOOR})
+def __dir__():
+    "The package's names and the front door's, for `dir(epipolar_sfm)` and tab completion."
+    return sorted({*globals(), *_FRONT_DOOR})
 
 _all_ = ["read_image", "load_checkpoint", "predict_depth", "predict_pose", "predict_sequence", "TrainConfig", "train",
          "evaluate_depth", "evaluate_pose", "export_model", "prepare_sequence"]
