@@ -70,6 +70,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -96,7 +97,7 @@ MIN_DRIVE_FRAMES, MIN_ODOMETRY_FRAMES = 8, 10
 CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
 STAGES = ("fabricate", "prepare", "index", "loader", "train", "eval_depth", "prepare_odometry", "eval_pose")
 COLUMNS = ("stage", "fraction", "units", "wall_s", "peak_rss_mb", "disk_mb", "per_unit_s", "unit", "work_s",
-           "startup_s", "max_proc_rss_mb", "cpu_s", "cpu_per_unit_s", "load_start", "load_end", "note")
+           "startup_s", "max_proc_rss_mb", "cpu_s", "cpu_per_unit_s", "load_start", "load_end", "commit", "note")
 GROWTH_FLAG = 1.3
 MANIFEST = "kitti_size.json"
 
@@ -393,9 +394,14 @@ _WRAP = ("import json, resource, subprocess, sys\n"
          "sys.exit(r)\n")
 
 _PREPARE = r'''
-import json, sys, time
+import json, os, sys, time
 import epipolar_sfm.prepare as d              # the stages prepare_sequence calls, timed where it looks them up
-T = {}
+try: T = json.loads(open(sys.argv[1]).read())  # a rerun after a kill adds its times to what the killed run timed;
+except (OSError, ValueError): T = {}           # the counts are the rerun's own (it goes over every sequence again)
+for s in T.values(): s.update({k: 0 for k in s if k not in ("s", "cpu", "worker_cpu")})
+def dump():
+    with open(sys.argv[1] + ".tmp", "w") as f: f.write(json.dumps(T))
+    os.replace(sys.argv[1] + ".tmp", sys.argv[1])
 def timed(name, fn, count=None):
     def w(*a, **k):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -410,6 +416,7 @@ def timed(name, fn, count=None):
             if count is not None:
                 try: s["units"] += count(a, locals().get("out"))
                 except Exception: pass
+            dump()
     return w
 d.sequence_motion = timed("motion", d.sequence_motion)
 d.build_cache = timed("build_cache", d.build_cache, lambda a, out: len(out.pairs))
@@ -417,7 +424,7 @@ d.footage_stats = timed("footage", d.footage_stats, lambda a, out: 1)
 d.write_frame_store = timed("store", d.write_frame_store, lambda a, out: len(a[0]))
 d.export_eigen_gt = timed("eigen_gt", d.export_eigen_gt)
 try: rc = d.cli_prepare(sys.argv[2:])
-finally: open(sys.argv[1], "w").write(json.dumps(T))
+finally: dump()
 sys.exit(rc)
 '''
 
@@ -485,17 +492,18 @@ def _tree_cpu(p) -> float:
         return float("nan")
 
 
-def run_stage(cmd: list, log: Path, env: dict | None = None) -> dict:
+def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float | None = None) -> dict:
     """Run `cmd` (a wrapper records its children's largest RSS), its output saved to `log` line by line with the seconds
-    since the start; {'rc', 'wall_s', 'peak_rss_mb' (tree, polled), 'max_proc_rss_mb', 'lines': [(s, text)]}."""
+    since the start; {'rc', 'wall_s', 'peak_rss_mb' (tree, polled), 'max_proc_rss_mb', 'cpu_s', 'killed', 'lines':
+    [(s, text)]}. `kill_after`: SIGKILL its whole process group after that many seconds, as a power cut would."""
     log.parent.mkdir(parents=True, exist_ok=True)
     rus = log.with_suffix(".rusage.json")
     with contextlib.suppress(FileNotFoundError): rus.unlink()
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", _WRAP, str(rus), *map(str, cmd)], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, bufsize=1, env=full_env, cwd=ROOT)
-    lines = []
+                         stderr=subprocess.STDOUT, text=True, bufsize=1, env=full_env, cwd=ROOT, start_new_session=True)
+    lines, killed = [], False
     with open(log, "w") as f:
         f.write("$ " + " ".join(map(str, cmd)) + "\n")
 
@@ -508,13 +516,16 @@ def run_stage(cmd: list, log: Path, env: dict | None = None) -> dict:
         peak, cpu_polled = 0, 0.0
         while p.poll() is None:
             peak = max(peak, _tree_rss(p)); cpu_polled = max(cpu_polled, _tree_cpu(p)); time.sleep(0.2)
+            if kill_after is not None and time.perf_counter() - t0 > kill_after and p.poll() is None:
+                cpu_polled = max(cpu_polled, _tree_cpu(p))
+                os.killpg(p.pid, signal.SIGKILL); p.wait(); killed = True
         th.join(timeout=30)
     wall = time.perf_counter() - t0
     try: ru = json.loads(rus.read_text()); maxrss, cpu = ru["maxrss_kb"] / 1024, float(ru.get("cpu_s", "nan"))
     except (OSError, ValueError, KeyError): maxrss = cpu = float("nan")
     cpu = max(cpu, cpu_polled) if math.isfinite(cpu) else cpu_polled      # rusage misses a forkserver's workers
     return dict(rc=p.returncode, wall_s=wall, peak_rss_mb=peak / 2**20 if peak else maxrss, max_proc_rss_mb=maxrss,
-                cpu_s=cpu, lines=lines)
+                cpu_s=cpu, killed=killed, lines=lines)
 
 
 def _json_line(lines) -> dict:
@@ -566,6 +577,15 @@ def tree_for(out: Path, fraction: float) -> Path:
 def _cli(*args) -> list: return [sys.executable, "-m", "epipolar_sfm.studies.cli", *map(str, args)]
 
 
+def _commit() -> str:
+    "The commit the stages run (short hash, '+dirty' where epipolar_sfm/ or bench/ differ from it): a row's provenance."
+    if not hasattr(_commit, "v"):
+        git = lambda *c: subprocess.run(["git", *c], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        h = git("rev-parse", "--short=7", "HEAD")
+        _commit.v = (h + ("+dirty" if git("status", "--porcelain", "--", "epipolar_sfm", "bench") else "")) if h else ""
+    return _commit.v
+
+
 def _row(stage, fraction, units, unit, r, disk_bytes=0.0, work_s=None, startup_s=None, note="", load0=""):
     work = r["wall_s"] if work_s is None else work_s
     cpu = r.get("cpu_s", float("nan"))
@@ -575,7 +595,17 @@ def _row(stage, fraction, units, unit, r, disk_bytes=0.0, work_s=None, startup_s
                 peak_rss_mb=round(r["peak_rss_mb"], 1), disk_mb=round(disk_bytes / 2**20, 2),
                 per_unit_s=round(work / units, 5) if units else float("nan"), unit=unit, work_s=round(work, 2),
                 startup_s="" if startup_s is None else round(startup_s, 2), max_proc_rss_mb=round(r["max_proc_rss_mb"], 1),
-                load_start=load0, load_end=_load(), note=note)
+                load_start=load0, load_end=_load(), commit=_commit(), note=note)
+
+
+def kill_census(raw: Path) -> dict:
+    "What a killed prepare left: complete caches, and the chunk files of unfinished sequences with the pairs they hold."
+    from epipolar_sfm.essential_cache import _read_chunk
+    chunks = sorted(raw.rglob("essential_*.parts/chunk_*.npz"))
+    units = 0
+    for c in chunks:
+        with contextlib.suppress(Exception): units += len(_read_chunk(c)[0])
+    return dict(caches=len(list(raw.glob("*/*/essential_*.npz"))), chunks=len(chunks), chunk_units=units)
 
 
 def interruption(a, fraction: float, raw: Path, logs: Path, save, full_cpu: float | None) -> None:
@@ -648,22 +678,47 @@ def measure_fraction(a, fraction: float, save) -> None:
         say(f"{tree}: no tree (run the fabricate stage first)"); return
 
     if "prepare" in a.stages:
-        resumed = _begin(work / "prepare.incomplete", lambda: clean_prepared(raw))
-        before = disk_usage(raw)["bytes"]
         timers = logs / "prepare.timers.json"
+        resumed = _begin(work / "prepare.incomplete", lambda: (clean_prepared(raw), timers.unlink(missing_ok=True)))
+        before = disk_usage(raw)["bytes"]
         cmd = [sys.executable, "-c", _PREPARE, timers, raw, "--split", "eigen_zhou_train", "--eigen-gt", "--no-progress",
                "--size", H, W, *(["--workers", a.workers] if a.workers is not None else [])]
-        l0 = _load(); r = run_stage(cmd, logs / "prepare.log")
+        l0 = _load()
+        killed = run_stage(cmd, logs / "prepare_killed.log", kill_after=a.kill_after) if a.kill_after and not resumed else None
+        if killed and not killed["killed"]: r, killed = killed, None      # it finished before the kill
+        elif killed:
+            on_disk = kill_census(raw)
+            say(f"prepare killed at {killed['wall_s']:.0f} s ({killed['cpu_s']:.0f} CPU s): {on_disk['caches']} caches "
+                f"complete, {on_disk['chunks']} chunks ({on_disk['chunk_units']} pairs) of unfinished sequences on disk")
+            r = run_stage(cmd, logs / "prepare.log")
+        else:
+            r = run_stage(cmd, logs / "prepare.log")
         disk = disk_usage(raw)["bytes"] - before
         if r["rc"]:                          # a failed or interrupted stage keeps the rows measured before
             failed("prepare", r); return
         T = json.loads(timers.read_text()) if timers.is_file() else {}
         pairs = T.get("build_cache", {}).get("units", 0)
-        first = r["lines"][0] if r["lines"] else (float("nan"), "")
-        est = next(((s, l) for s, l in r["lines"] if l.startswith("estimate") or "about" in l), None)
+        lines = (killed or r)["lines"]              # the estimate of the whole work: the first run's
+        first = lines[0] if lines else (float("nan"), "")
+        est = next(((s, l) for s, l in lines if l.startswith("estimate") or "about" in l), None)
         note = ("RESUMED an interrupted run: the times cover what was left; " if resumed else "") + \
             f"first line at {first[0]:.1f} s: {first[1][:90]!r}"
         if est: note += f"; estimate at {est[0]:.1f} s: {est[1][:160]!r}"
+        if killed:                                    # the row is the cost of the whole work: both runs together
+            b = T.get("build_cache", {})
+            reread = b.get("n_units", 0) - b.get("units_computed", 0)     # units the rerun found finished on disk
+            kn = (f"killed at {killed['wall_s']:.0f} s ({killed['cpu_s']:.0f} CPU s) and run again; the times are both runs' "
+                  f"sum: {on_disk['caches']} caches complete and {on_disk['chunks']} chunks ({on_disk['chunk_units']} pairs) "
+                  f"on disk at the kill; the rerun read back {reread} finished pairs and computed {b.get('units_computed', 0)} "
+                  f"of {b.get('n_units', 0)} in unfinished sequences: {on_disk['chunk_units'] - reread} finished pairs "
+                  f"computed again")
+            save(_row("prepare:resume", fraction, on_disk["chunks"], "chunk on disk", r, note=kn, load0=l0)
+                 | dict(cpu_per_unit_s=""))                           # not a cost per unit of work: no growth flag
+            r = dict(r, wall_s=killed["wall_s"] + r["wall_s"], cpu_s=killed["cpu_s"] + r["cpu_s"],
+                     peak_rss_mb=max(killed["peak_rss_mb"], r["peak_rss_mb"]),
+                     max_proc_rss_mb=max(killed["max_proc_rss_mb"], r["max_proc_rss_mb"], key=lambda v: v if v == v else -1))
+            note = kn + "; " + note
+            say(kn)
         save(_row("prepare", fraction, pairs, "pair", r, disk, note=note, load0=l0))
         (work / "prepare.incomplete").unlink()
         if a.interrupt_after:
@@ -856,6 +911,7 @@ def measure(a) -> int:
 
     def save(row):
         nonlocal rows
+        rows = read_rows(csv_path)            # as it is now: another invocation may be measuring other stages beside this one
         rows = [r for r in rows if not (r["stage"] == row["stage"] and float(r["fraction"]) == float(row["fraction"]))] + [row]
         write_rows(csv_path, rows)
         print(f"  {row['stage']:18s} {row['units']:>7} {row['unit']:10s} wall {row['wall_s']:8.1f} s  "
@@ -915,6 +971,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=None, help="prepare's five-point processes (default: its own, all cores)")
     p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads of the train and eval stages (0: torch's default)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--kill-after", type=float, default=None, metavar="S",
+                   help="the measured prepare itself killed after S seconds and run again to the end (its row sums both "
+                        "runs; a prepare:resume row says what the rerun redid): the interruption at a size too large to run twice")
     p.add_argument("--interrupt-after", type=float, default=None, metavar="S",
                    help="after the prepare stage, prepare again killed after S seconds and rerun: what the resume redoes")
     a = p.parse_args(argv)
