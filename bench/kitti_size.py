@@ -95,7 +95,7 @@ CROP_X0 = 72                       # KITTI-360 cx 682.05 - KITTI raw P_rect_02 c
 SCAN_FRAME = "0000003000"
 MIN_DRIVE_FRAMES, MIN_ODOMETRY_FRAMES = 8, 10
 CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
-STAGES = ("fabricate", "prepare", "index", "loader", "train", "eval_depth", "prepare_odometry", "eval_pose")
+STAGES = ("fabricate", "prepare", "index", "loader", "train", "train_resume", "eval_depth", "prepare_odometry", "eval_pose")
 COLUMNS = ("stage", "fraction", "units", "wall_s", "peak_rss_mb", "disk_mb", "per_unit_s", "unit", "work_s",
            "startup_s", "max_proc_rss_mb", "cpu_s", "cpu_per_unit_s", "load_start", "load_end", "commit", "note")
 GROWTH_FLAG = 1.3
@@ -492,10 +492,11 @@ def _tree_cpu(p) -> float:
         return float("nan")
 
 
-def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float | None = None) -> dict:
+def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float | None = None, kill_when=None) -> dict:
     """Run `cmd` (a wrapper records its children's largest RSS), its output saved to `log` line by line with the seconds
     since the start; {'rc', 'wall_s', 'peak_rss_mb' (tree, polled), 'max_proc_rss_mb', 'cpu_s', 'killed', 'lines':
-    [(s, text)]}. `kill_after`: SIGKILL its whole process group after that many seconds, as a power cut would."""
+    [(s, text)]}. `kill_after`: SIGKILL its whole process group after that many seconds, as a power cut would;
+    `kill_when`: the same as soon as `kill_when()` is true (polled every 0.2 s)."""
     log.parent.mkdir(parents=True, exist_ok=True)
     rus = log.with_suffix(".rusage.json")
     with contextlib.suppress(FileNotFoundError): rus.unlink()
@@ -516,7 +517,8 @@ def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float |
         peak, cpu_polled = 0, 0.0
         while p.poll() is None:
             peak = max(peak, _tree_rss(p)); cpu_polled = max(cpu_polled, _tree_cpu(p)); time.sleep(0.2)
-            if kill_after is not None and time.perf_counter() - t0 > kill_after and p.poll() is None:
+            if p.poll() is None and ((kill_after is not None and time.perf_counter() - t0 > kill_after)
+                                     or (kill_when is not None and kill_when())):
                 cpu_polled = max(cpu_polled, _tree_cpu(p))
                 os.killpg(p.pid, signal.SIGKILL); p.wait(); killed = True
         th.join(timeout=30)
@@ -648,6 +650,47 @@ def interruption(a, fraction: float, raw: Path, logs: Path, save, full_cpu: floa
     print(f"[{tag(fraction)}] {note}")
 
 
+def _log_steps(run: Path) -> int:
+    "The largest training step in `run/log.csv` (0: none yet)."
+    try:
+        with open(run / "log.csv", newline="") as f:
+            return max([int(float(r["step"])) for r in csv.DictReader(f) if r.get("kind") == "train"] or [0])
+    except (OSError, ValueError, KeyError): return 0
+
+
+def train_resume(a, fraction: float, raw: Path, work: Path, logs: Path, thr: dict, save, say) -> None:
+    """`train` on the full index killed (SIGKILL to its process group) once its first checkpoint (step N = half the
+    steps) is on disk and it has logged a step beyond it, then the same command again: it resumes from the
+    checkpoint. Measures the steps redone (trained after the checkpoint, lost with the kill) and the rerun's start-up
+    (its wall time less its own clock's span)."""
+    from epipolar_sfm.checkpoints import read_checkpoint
+    rd = work / "train-resume"
+    if rd.exists(): shutil.rmtree(rd)
+    H, W = a.size
+    n = max(a.train_steps // 2, 1)
+    cmd = _cli("train", "--data", raw, "--steps", 2 * n, "--ckpt-every", n, "--size", H, W, "--net", f"width={a.width}",
+               "--lr", "1e-3", "--batch", a.batch, "--workers", a.loader_workers, "--log-every", 1,
+               "--no-progress", "--tensorboard", "off", "--device", a.device, "--out", rd)
+    last = rd / "checkpoints" / "last.pt"
+    k = run_stage(cmd, logs / "train_killed.log", env=thr, kill_when=lambda: last.is_file() and _log_steps(rd) > n)
+    if not k["killed"]:
+        say(f"train_resume: the run ended (exit {k['rc']}) before it could be killed after its checkpoint; see {logs / 'train_killed.log'}")
+        return
+    at_kill, ck = _log_steps(rd), read_checkpoint(last)
+    l0 = _load(); r = run_stage(cmd, logs / "train_resumed.log", env=thr)
+    if r["rc"]: say(f"train_resume: the rerun failed; see {logs / 'train_resumed.log'}"); return
+    import pandas as pd
+    lg = pd.read_csv(rd / "log.csv"); lg = lg[lg.kind == "train"]
+    span = float(lg.elapsed_s.max()) - float(ck.get("elapsed_s", 0.0))
+    redone = at_kill - int(ck["step"])
+    note = (f"killed at step {at_kill} ({k['wall_s']:.0f} s), the checkpoint at step {ck['step']}; the rerun resumed "
+            f"from step {int(ck['step'])} and ended at step {int(lg.step.max())}: {redone} step(s) redone; its start-up "
+            f"{r['wall_s'] - span:.1f} s (wall less its own clock)")
+    save(_row("train:resume", fraction, redone, "step redone", r, disk_usage(rd)["bytes"], startup_s=r["wall_s"] - span,
+              note=note, load0=l0) | dict(cpu_per_unit_s="", per_unit_s=float("nan")))
+    say(note)
+
+
 def measure_fraction(a, fraction: float, save) -> None:
     "Every stage of `a.stages` at `fraction`; `save(row)` keeps each row as soon as it is measured."
     out = Path(a.out)
@@ -773,6 +816,9 @@ def measure_fraction(a, fraction: float, save) -> None:
                       work_s=per * (a1.step - a0.step), startup_s=r["wall_s"] - a1.elapsed_s,
                       note=f"{1 / per:.3f} steps/s after step {int(a0.step)}; {a.batch / per:.2f} snippets/s; "
                            f"start-up = wall - the run's own clock", load0=l0))
+
+    if "train_resume" in a.stages:
+        train_resume(a, fraction, raw, work, logs, thr, save, say)
 
     ckpt_ok = (run_dir / "checkpoints").is_dir()
     if "eval_depth" in a.stages:

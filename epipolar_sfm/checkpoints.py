@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import json
 import os
 import random
 import re
@@ -16,12 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 import numpy as np
 import torch
-from .core import atomic_write_verified
+from .core import atomic_write_text, atomic_write_verified
 from .config import RESUMABLE_FIELDS, TrainConfig
 
 # %% auto #0
-__all__ = ['CKPT_FORMAT', 'save_checkpoint', 'read_checkpoint', 'checkpoint_path', 'TrainState', 'checkpoint_candidates',
-           'find_resume', 'restore', 'init_weights', 'Checkpoints']
+__all__ = ['CKPT_FORMAT', 'RUN_FOOTAGE', 'save_checkpoint', 'read_checkpoint', 'checkpoint_path', 'TrainState',
+           'checkpoint_candidates', 'find_resume', 'restore', 'init_weights', 'Checkpoints', 'write_run_footage',
+           'read_run_footage']
 
 # %% ../nbs/20_checkpoints.ipynb #2b36dccf
 CKPT_FORMAT = "epipolar_sfm.train/1"
@@ -192,3 +194,20 @@ class Checkpoints:
             atomic_write_verified(q, data)
         for old in sorted(self.folder.glob("step_*.pt"), key=_ckpt_step)[:-self.keep_last]: old.unlink()
         return p
+
+# %% ../nbs/20_checkpoints.ipynb #1ba99aca
+RUN_FOOTAGE = "footage.json"
+
+def write_run_footage(run, stats: dict) -> Path:
+    "Keep the footage measurement `stats` (`data.dataset_footage`) in `run/footage.json` (atomically)."
+    p = Path(run) / RUN_FOOTAGE
+    p.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(p, json.dumps(stats, indent=1) + "\n")
+    return p
+
+def read_run_footage(run) -> dict | None:
+    "The footage measurement kept in `run/footage.json` (None: no run folder, no file, or a file that does not parse)."
+    if run is None: return None
+    try: d = json.loads((Path(run) / RUN_FOOTAGE).read_text())
+    except (OSError, ValueError): return None
+    return d if isinstance(d, dict) else None

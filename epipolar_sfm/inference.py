@@ -149,9 +149,13 @@ def predict_pose(model_or_ckpt, frames) -> np.ndarray:
 
 # %% ../nbs/26_inference.ipynb #bb6612d5
 from . import metric
+from .checkpoints import read_run_footage
 from .data import intrinsics_matrix, read_K_file
 from .kitti import read_odometry_calib
-from .outputs import DepthVideo, colorize, depth_points, write_ply
+from .geometry import resize_intrinsics
+from .ground_fill import fill_movers
+from .moving import MOVERS_NOTE, learnable_mask, movers_measured
+from .outputs import DepthVideo, colorize, write_depth_ply
 
 # %% ../nbs/26_inference.ipynb #83fce8a8
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -271,10 +275,14 @@ class PredictSettings:
     scale_note: str = ""
     ground_normal: object = "travel"
     ground_max_tilt: float | None = None
+    valid_mask: str = "auto"
+    fill_movers: str = "auto"
+    ply_keep_invalid: bool = False
 
 def _checked_K(m: TrainedModel, frames: list, s: PredictSettings):
     "The settings checked against each other and the frames; `K` as a 3x3 matrix (or None)."
     n = len(frames)
+    _checked_masks(s, n)
     if m.n_views > 1 and n < 2:
         raise ValueError(f"inputs: a {m.n_views}-view depth net needs at least 2 frames (the target and its neighbour), got {n}")
     if s.camera_height is not None and s.speed is not None: raise ValueError("camera_height, speed: give one of the two scales, not both")
@@ -298,15 +306,18 @@ def _sequence_depths(m: TrainedModel, frames: list, progress: bool) -> list:
     return depths
 
 # %% ../nbs/26_inference.ipynb #8d68a0f4
-def _sequence_scale(frames: list, depths: list, rel, K, s: PredictSettings) -> tuple:
-    """`(scale, source, ground, per-frame scales)`: metres from the camera height (each frame's road plane, the
-    sequence the median) or from the speed (the pose net's steps); `(None, None, None, [None] * n)` without either."""
+def _road_axis(n: int, rel, s: PredictSettings) -> dict:
+    "The cone of the road planes (`metric.ground_axis`): the direction of travel of the chained trajectory `rel` by default."
+    return metric.ground_axis(s.ground_normal, None if rel is None else np.array([T[:3, 3] for T in rel]),
+                              s.ground_max_tilt, what=f"the {n} frames")
+
+def _sequence_scale(frames: list, depths: list, rel, K, s: PredictSettings, ground: dict | None) -> tuple:
+    """`(scale, source, per-frame scales)`: metres from the camera height (each frame's road plane, its normal in the
+    cone `ground` of `_road_axis`, the sequence the median) or from the speed (the pose net's steps); `(None, None,
+    [None] * n)` without either."""
     n = len(frames)
-    scale, source, ground, scales = None, None, None, [None] * n
+    scale, source, scales = None, None, [None] * n
     if s.camera_height is not None:
-        # the road's normal from the direction of travel of the chained trajectory (metric.travel_axis)
-        ground = metric.ground_axis(s.ground_normal, None if rel is None else np.array([T[:3, 3] for T in rel]),
-                                    s.ground_max_tilt, what=f"the {n} frames")
         scales = [_frame_height_scale(D, K, s.camera_height, name, axis=ground["axis"], max_tilt_deg=ground["max_tilt_deg"])
                   for (name, _), D in zip(frames, depths)]
         ok = [x for x in scales if x is not None]
@@ -320,34 +331,106 @@ def _sequence_scale(frames: list, depths: list, rel, K, s: PredictSettings) -> t
     elif s.speed is not None:
         scale = metric.speed_scale(np.array([T[:3, 3] for T in rel]), s.speed, s.fps, s.every)
         source = f"a speed of {s.speed:g} m/s at {s.fps:g} frames/s (every {s.every}): the median step of the pose net"
-    return scale, source, ground, scales
+    return scale, source, scales
+
+# %% ../nbs/26_inference.ipynb #1a7b661a
+_MASK_MODES = ("auto", "on", "off")
+_NEED_K = "the frames' intrinsics K (--K FX FY CX CY, pixels at the frames' resolution, or K.txt beside the frames)"
+
+def _checked_masks(s: PredictSettings, n: int) -> None:
+    "`valid_mask` and `fill_movers` checked: their modes, the fill without masks, masks on without `K` or a neighbour."
+    for name in ("valid_mask", "fill_movers"):
+        if getattr(s, name) not in _MASK_MODES:
+            raise ValueError(f"{name}: expected one of {', '.join(_MASK_MODES)}, got {getattr(s, name)!r}")
+    if s.fill_movers == "on" and s.valid_mask == "off":
+        raise ValueError("fill_movers, valid_mask: the fill needs the validity masks (--fill-movers on with --valid-mask off)")
+    name = "valid_mask" if s.valid_mask == "on" else "fill_movers" if s.fill_movers == "on" else None
+    if name is not None and s.K is None: raise ValueError(f"{name}: on needs the validity masks, which need {_NEED_K}")
+    if name is not None and n < 2:
+        raise ValueError(f"{name}: on needs the validity masks, which need a neighbour frame: 2 frames at least, got {n}")
+
+def _mask_plan(m: TrainedModel, n: int, K, s: PredictSettings) -> dict:
+    """`dict(valid=(on, why), fill=(on, why))`: the validity masks where asked or the fill asks for them, or (auto)
+    where `K` is known and there are 2 frames at least; the fill where asked, or (auto) where the masks are on and
+    the run's footage measurement (`checkpoints.read_run_footage`) found movers (`moving.movers_measured`)."""
+    if s.valid_mask != "auto": valid = (s.valid_mask == "on", f"{s.valid_mask} (asked)")
+    elif s.fill_movers == "on": valid = (True, "on: the fill needs them")
+    elif K is None: valid = (False, f"validity masks need {_NEED_K}")
+    elif n < 2: valid = (False, "validity masks need a neighbour frame: 2 frames at least")
+    else: valid = (True, "on: the frames' K is known")
+    footage = read_run_footage(m.run_dir)
+    if s.fill_movers != "auto": fill = (s.fill_movers == "on", f"{s.fill_movers} (asked)")
+    elif not movers_measured(footage):
+        fill = (False, "the run's footage.json measured no movers" if footage else
+                "the run holds no footage measurement (footage.json, from prepare)")
+    elif not valid[0]: fill = (False, "the run's footage has movers, but the validity masks are off")
+    else: fill = (True, f"the run's footage.json: {MOVERS_NOTE}")
+    return dict(valid=valid, fill=fill)
+
+# %% ../nbs/26_inference.ipynb #4f2dd6c3
+def _sequence_valid(m: TrainedModel, frames: list, depths: list, K, progress: bool) -> list:
+    """Bool `(H, W)` per frame: `moving.learnable_mask` of the frame against the frames `source_indices` gives its
+    depth net (t-1 and t+1, as there are, for a one-view net), at the frame's resolution with `K`, resized (nearest)
+    to its depth's where they differ."""
+    n, out = len(frames), []
+    for i, ((_, img), D) in enumerate(zip(tqdm(frames, desc="valid", disable=not progress), depths)):
+        idx = list(dict.fromkeys(source_indices(i, n, m.n_views))) or [j for j in (i - 1, i + 1) if 0 <= j < n]
+        v = learnable_mask(img, [frames[j][1] for j in idx], K)
+        if v.shape != D.shape: v = cv2.resize(v.astype(np.uint8), (D.shape[1], D.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+        out.append(v)
+    return out
+
+def _fill_sequence(frames: list, depths: list, valids: list, K, ground: dict) -> tuple:
+    """`(depths, {name: dict(filled, reason, plane)})`: each frame's invalid pixels on its road plane
+    (`ground_fill.fill_movers`, the plane's normal in the cone `ground`); `filled` the share of the frame's pixels,
+    `plane` dict(normal, height) in the depth's unit; a frame without a road plane keeps its depth, `reason` says why."""
+    hw, out, rec = frames[0][1].shape[:2], [], {}
+    for (name, _), D, v in zip(frames, depths, valids):
+        Kd = K if D.shape == hw else resize_intrinsics(K, hw, D.shape)
+        r = fill_movers(D, ~v, Kd, axis=ground["axis"], max_tilt_deg=ground["max_tilt_deg"])
+        p = r["plane"]
+        out.append(r["depth"].astype(np.float32))
+        rec[name] = dict(filled=float(r["filled"].mean()), reason=r["reason"],
+                         plane=None if p is None else dict(normal=[float(x) for x in p["normal"]], height=float(p["height"])))
+    return out, rec
 
 # %% ../nbs/26_inference.ipynb #72f91912
-def _write_frames(m: TrainedModel, frames: list, depths: list, frame_scale: list, out: Path, K, units: str,
+def _write_frame(out: Path, name: str, img, D, valid, K, s: PredictSettings, spacing: int, comments: list) -> None:
+    """Frame `name`'s `<name>_depth.npy` and `<name>_disp.png`; with a validity mask `valid` `<name>_valid.png` (255
+    learnable, 0 not) and its other pixels grey; with `s.ply` `<name>.ply` (those pixels left out, or kept grey)."""
+    bad = None if valid is None else ~valid
+    with atomic_path(out / f"{name}_depth.npy", suffix=".npy") as tmp: np.save(tmp, D)
+    with atomic_path(out / f"{name}_disp.png", suffix=".png") as tmp:
+        cv2.imwrite(str(tmp), colorize(1.0 / D, s.cmap, invalid=bad)[..., ::-1])
+    if valid is not None:
+        with atomic_path(out / f"{name}_valid.png", suffix=".png") as tmp: cv2.imwrite(str(tmp), valid.astype(np.uint8) * 255)
+        comments = comments + [f"invalid pixels ({name}_valid.png 0): {'kept, grey' if s.ply_keep_invalid else 'left out'}"]
+    if s.ply:
+        write_depth_ply(out / f"{name}.ply", D, K, img, invalid=bad, keep_invalid=s.ply_keep_invalid,
+                        comments=comments + [f"image: {name}"], stride=s.ply_stride, max_depth=s.ply_max_depth,
+                        max_jump=s.ply_max_jump, jump_spacing=spacing)
+
+def _write_frames(m: TrainedModel, frames: list, depths: list, valids: list, frame_scale: list, out: Path, K, units: str,
                   s: PredictSettings) -> dict:
-    "Each frame's `<name>_depth.npy` and `<name>_disp.png` (and `<name>.ply`, the video's frame) under `out`."
+    "Each frame's files under `out` (`_write_frame`: its depth times its scale) and its frame of the video."
     comments = [f"units: {'metres' if units == 'metres' else 'the network (unit-mean inverse depth), no metric scale'}",
                 "frame: the camera's (x right, y down, z forward)"]
     res = dict(frames=[])
     spacing = max(1, round(frames[0][1].shape[0] / m.size[0]))     # the network's pixel, in input pixels
     vid = DepthVideo(s.video, fps=(s.fps / s.every if s.fps else 10.0), cmap=s.cmap) if s.video is not None else None
     try:
-        for (name, img), D, f in zip(tqdm(frames, desc="write", disable=not s.progress or not (s.ply or vid)), depths, frame_scale):
+        for (name, img), D, v, f in zip(tqdm(frames, desc="write", disable=not s.progress or not (s.ply or vid)), depths,
+                                        valids, frame_scale):
             D = (D * f).astype(np.float32) if f != 1.0 else D
-            with atomic_path(out / f"{name}_depth.npy", suffix=".npy") as tmp: np.save(tmp, D)
-            with atomic_path(out / f"{name}_disp.png", suffix=".png") as tmp:
-                cv2.imwrite(str(tmp), colorize(1.0 / D, s.cmap)[..., ::-1])
-            if s.ply:
-                pts, cols = depth_points(D, K, img, stride=s.ply_stride, max_depth=s.ply_max_depth, max_jump=s.ply_max_jump,
-                                         jump_spacing=spacing)
-                write_ply(out / f"{name}.ply", pts, cols, comments=comments + [f"image: {name}"])
-            if vid is not None: vid.add(img, D)
+            _write_frame(out, name, img, D, v, K, s, spacing, comments)
+            if vid is not None: vid.add(img, D, None if v is None else ~v)
             res["frames"].append(name)
     except BaseException:
         if vid is not None: vid.abandon()
         raise
     if vid is not None: res["video"] = str(vid.close())
     if s.ply: res["ply"] = [str(out / f"{name}.ply") for name in res["frames"]]
+    if valids and valids[0] is not None: res["valid"] = [str(out / f"{name}_valid.png") for name in res["frames"]]
     return res
 
 def _write_trajectory(rel, scale, out: Path) -> str:
@@ -359,6 +442,13 @@ def _write_trajectory(rel, scale, out: Path) -> str:
     return str(out / "trajectory.txt")
 
 # %% ../nbs/26_inference.ipynb #e65f12d3
+def _mask_info(s: PredictSettings, plan: dict, valids: list, fills: dict | None) -> dict:
+    "What `scale.json` says of the validity masks and the fill (`_mask_plan`'s switches, the shares of pixels)."
+    shares = [float((~v).mean()) for v in valids if v is not None]
+    return dict(valid_mask=dict(on=plan["valid"][0], mode=s.valid_mask, why=plan["valid"][1]),
+                fill_movers=dict(on=plan["fill"][0], mode=s.fill_movers, why=plan["fill"][1], frames=fills),
+                invalid_share=float(np.mean(shares)) if shares else None)
+
 def predict_sequence(model_or_ckpt, frames: list, out, cmap: str = "magma", **settings) -> dict:
     """Depth of every frame `[(name, image)]` (its previous frame as the second view, the next for the first), written
     as `<name>_depth.npy` (float32) and `<name>_disp.png` (colourised inverse depth) under `out`; for a sequence of at
@@ -375,24 +465,39 @@ def predict_sequence(model_or_ckpt, frames: list, out, cmap: str = "magma", **se
     sequence's. Else the network's units (unit-mean inverse depth). With `ply`, `<name>.ply` per frame (`K` (3x3, at the
     frames' resolution) needed; every `ply_stride`-th pixel; points beyond `ply_max_depth` and at depth edges left out:
     where the depths one network pixel apart differ by more than the factor 1 + `ply_max_jump`, None keeps them,
-    `outputs.depth_points`); with `video` (a path), the frames beside their depth as a video."""
+    `outputs.depth_points`); with `video` (a path), the frames beside their depth as a video.
+
+    Where depth cannot be learned: `valid_mask` "on" writes each frame's `<name>_valid.png` (`moving.learnable_mask`
+    against its neighbours, needs `K`; 0 where the depth cannot be learned), those pixels grey in the PNG and the video
+    and left out of the PLY (kept grey with `ply_keep_invalid`); "auto" (default) where `K` is known and there are 2
+    frames at least. `fill_movers` "on" gives them the depth of the road where they stand (`ground_fill.fill_movers`,
+    the cone of the road's normal as the camera height's), ahead of the metric scale; "auto" where the masks are on
+    and the run's `footage.json` measured movers (`moving.movers_measured`). See `_mask_plan`."""
     m, s = _as_model(model_or_ckpt), PredictSettings(cmap=cmap, **settings)
     out = Path(out); out.mkdir(parents=True, exist_ok=True)
     K = _checked_K(m, frames, s)
+    plan = _mask_plan(m, len(frames), K, s)
+    if s.valid_mask == "auto" and not plan["valid"][0]: print(f"predict: no <frame>_valid.png: {plan['valid'][1]}", file=sys.stderr)
     depths = _sequence_depths(m, frames, s.progress)
+    valids = _sequence_valid(m, frames, depths, K, s.progress) if plan["valid"][0] else [None] * len(frames)
     rel = _relative_poses(m, frames) if len(frames) >= m.n_frames else None
-    scale, source, ground, scales = _sequence_scale(frames, depths, rel, K, s)
+    ground = _road_axis(len(frames), rel, s) if s.camera_height is not None or plan["fill"][0] else None
+    fills = None
+    if plan["fill"][0]: depths, fills = _fill_sequence(frames, depths, valids, K, ground)     # ahead of the metric scale
+    scale, source, scales = _sequence_scale(frames, depths, rel, K, s, ground)
     units = "metres" if scale is not None else "network"
     frame_scale = [(f if (s.per_frame_scale and f is not None) else scale) or 1.0 for f in scales]
-    res = dict(_write_frames(m, frames, depths, frame_scale, out, K, units, s), out=str(out), units=units, scale=scale)
-    res = {k: res[k] for k in ("frames", "out", "units", "scale", "video", "ply") if k in res}
+    res = dict(_write_frames(m, frames, depths, valids, frame_scale, out, K, units, s), out=str(out), units=units, scale=scale)
+    res = {k: res[k] for k in ("frames", "out", "units", "scale", "video", "ply", "valid") if k in res}
+    masks = _mask_info(s, plan, valids, fills)
     if rel is not None: res["trajectory"] = _write_trajectory(rel, scale, out)
     info = dict(units=units, scale=scale, source=source, camera_height=s.camera_height, speed=s.speed, fps=s.fps, every=s.every,
                 per_frame_scale=bool(s.per_frame_scale), K=None if K is None else K.tolist(), ground=ground,
                 frames={name: x for (name, _), x in zip(frames, scales)} if s.camera_height is not None else None,
-                checkpoint=str(m.path) if m.path else None)
+                **masks, checkpoint=str(m.path) if m.path else None)
     atomic_write_text(out / "scale.json", json.dumps(info, indent=1) + "\n")
-    res.update(scale_json=str(out / "scale.json"), source=source)
+    res.update(scale_json=str(out / "scale.json"), source=source, invalid_share=masks["invalid_share"],
+               filled_share=None if fills is None else float(np.mean([r["filled"] for r in fills.values()])))
     return res
 
 # %% ../nbs/26_inference.ipynb #9475652c
@@ -415,6 +520,16 @@ def predict_arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--ply-max-jump", type=float, default=0.5,
                    help="leave out pixels at depth edges: where the depths one network pixel apart differ by more than "
                         "this fraction (0: keep all)")
+    p.add_argument("--ply-keep-invalid", action="store_true",
+                   help="keep the pixels whose depth cannot be learned in the point clouds, grey (default: left out)")
+    p.add_argument("--valid-mask", choices=_MASK_MODES, default="auto",
+                   help="mark the pixels whose depth cannot be learned (moving on their own, or keeping their place while "
+                        "the camera moves) in <frame>_valid.png (0 there), grey in the PNGs and the video, left out of the "
+                        "point clouds; needs K. auto (default): on where K is known and there are 2 frames at least")
+    p.add_argument("--fill-movers", choices=_MASK_MODES, default="auto",
+                   help="give those pixels the depth of the road where they stand, ahead of the metric scale (beyond the "
+                        "paper; turns --valid-mask on). auto (default): on where the masks are on and the run's "
+                        "footage.json (prepare) measured movers")
     p.add_argument("--video", metavar="OUT.mp4", default=None, help="also write the frames beside their depth as a video")
     p.add_argument("--fps", type=float, default=None,
                    help="frame rate of the input footage (default: a video's own); the video plays at FPS / EVERY (10 without)")
@@ -442,6 +557,8 @@ def _checked_args(p: argparse.ArgumentParser, a) -> tuple:
         if v is not None and not (math.isfinite(v) and v > 0): p.error(f"{flag}: expected a number > 0, got {v:g}")
     if a.ply_max_jump < 0: p.error(f"--ply-max-jump: expected >= 0, got {a.ply_max_jump:g}")
     if a.camera_height is not None and a.speed is not None: p.error("--camera-height, --speed: give one of the two, not both")
+    if a.fill_movers == "on" and a.valid_mask == "off":
+        p.error("--fill-movers, --valid-mask: the fill needs the validity masks; --fill-movers on with --valid-mask off")
     if a.video is not None and Path(a.video).suffix.lower() not in (".mp4", ".avi"):
         p.error(f"--video: expected a file name ending in .mp4 (or .avi), got {a.video}")
     fps = a.fps if a.fps is not None else input_fps(a.inputs)
@@ -464,9 +581,10 @@ def _camera_height(p: argparse.ArgumentParser, a, m: TrainedModel) -> tuple:
     return h, note
 
 def _frames_K(a, frames: list, h, note: str) -> tuple:
-    """`(K or None, where it came from)`: `--K`, else the sidecar of the frames (`inputs_K`); an error where `--ply` or
-    the camera height `h` needs it and there is none."""
-    need_K = a.ply or h is not None                     # depth and the trajectory need no intrinsics; these outputs do
+    """`(K or None, where it came from)`: `--K`, else the sidecar of the frames (`inputs_K`); an error where `--ply`, the
+    camera height `h` or the validity masks on (`--valid-mask on`, `--fill-movers on`) need it and there is none."""
+    masks = [f"--{x} on" for x in ("valid-mask", "fill-movers") if getattr(a, x.replace("-", "_")) == "on"]
+    need_K = a.ply or h is not None or bool(masks)      # depth and the trajectory need no intrinsics; these outputs do
     if a.K is not None: K, K_from = check_intrinsics(intrinsics_matrix(a.K, "--K"), "--K", hw=frames[0][1].shape[:2]), "--K"
     else:
         try:
@@ -477,14 +595,23 @@ def _frames_K(a, frames: list, h, note: str) -> tuple:
                 raise ValueError(f"{e}; the frames' intrinsics are read from K.txt ('fx fy cx cy', or a 3x3 matrix) or KITTI's "
                                  "calib.txt ('P2: ' and 12 numbers): pass --K FX FY CX CY (pixels at the frames' resolution) "
                                  "to give them instead") from None
-            print(f"epipolar-sfm predict: warning: {e}; intrinsics not read (depth needs none; --ply and --camera-height "
-                  "would)", file=sys.stderr)
+            print(f"epipolar-sfm predict: warning: {e}; intrinsics not read (depth needs none; --ply, --camera-height and "
+                  "the validity masks would)", file=sys.stderr)
             K, K_from = None, None
     if K is None and need_K:
-        need = [x for x, on in (("--ply", a.ply), (f"--camera-height{note}", h is not None)) if on]
+        need = [x for x, on in (("--ply", a.ply), (f"--camera-height{note}", h is not None)) if on] + masks
         raise ValueError(f"--K: {' and '.join(need)} need{'s' if len(need) == 1 else ''} the frames' intrinsics: pass --K FX FY CX CY (pixels at the frames' "
                          f"resolution), or put K.txt ('fx fy cx cy') in {Path(a.inputs[0]) if Path(a.inputs[0]).is_dir() else Path(a.inputs[0]).parent}")
     return K, K_from
+
+
+# %% ../nbs/26_inference.ipynb #88088ddd
+def _masks_said(res: dict, out) -> str:
+    "The last line's words on the validity masks: the share of invalid pixels, and whether they are filled."
+    if not res.get("valid"): return ""
+    fill = (f"{100 * res['filled_share']:.1f}% of them given the road's depth (--fill-movers)" if res["filled_share"] is not None
+            else "not filled (--fill-movers on gives them the road's depth)")
+    return f"; {100 * res['invalid_share']:.1f}% of the pixels invalid ({out}/<frame>_valid.png), {fill}"
 
 def cli_predict(argv: list[str] | None = None) -> int:
     "`epipolar-sfm predict CKPT INPUT... --out DIR`: depth (and the camera trajectory) of your own frames or video."
@@ -498,11 +625,12 @@ def cli_predict(argv: list[str] | None = None) -> int:
     res = predict_sequence(m, frames, a.out, a.cmap, progress=not a.no_progress, K=K, ply=a.ply, ply_stride=a.ply_stride,
                            ply_max_depth=a.ply_max_depth, ply_max_jump=a.ply_max_jump or None, video=a.video, fps=fps,
                            every=a.every, camera_height=h, speed=a.speed, per_frame_scale=a.per_frame_scale, scale_note=note,
-                           ground_normal=ground_normal, ground_max_tilt=a.ground_max_tilt)
+                           ground_normal=ground_normal, ground_max_tilt=a.ground_max_tilt, valid_mask=a.valid_mask,
+                           fill_movers=a.fill_movers, ply_keep_invalid=a.ply_keep_invalid)
     units = (f"metres: scale {res['scale']:.4g} from {res['source']}" if res["units"] == "metres" else
              "the network's units, no metric scale (--camera-height or --speed give one)")
     print(f"depth of {len(res['frames'])} frames in {a.out} ({units}; {res['scale_json']})"
           + (f"; point clouds {a.out}/<frame>.ply (K from {K_from})" if a.ply else "")
           + (f"; video {res['video']}" if res.get("video") else "")
-          + (f"; trajectory {res['trajectory']}" if "trajectory" in res else ""))
+          + (f"; trajectory {res['trajectory']}" if "trajectory" in res else "") + _masks_said(res, a.out))
     return 0

@@ -11,11 +11,11 @@ import numpy as np
 from .geometry import check_intrinsics
 
 # %% auto #0
-__all__ = ['FOLLOWERS_ON', 'MOVING_ON', 'STILL_THRESHOLD', 'MIN_COMMON', 'GEOMETRY_ROW', 'GEOMETRY_JSON', 'GEOMETRY_COLUMNS',
-           'dense_flow', 'gray', 'textured', 'flow_geometry', 'classify_flow', 'moving_mask', 'footage_line',
-           'choose_loss', 'triangulate_flow', 'fill_inverse_depth', 'depth_from_flows', 'triangulated_depth',
-           'GeometryDepth', 'geometry_scores', 'read_geometry', 'geometry_markdown_row', 'with_geometry_row',
-           'learnable_mask']
+__all__ = ['FOLLOWERS_ON', 'MOVING_ON', 'STILL_THRESHOLD', 'MOVERS_NOTE', 'MIN_COMMON', 'GEOMETRY_ROW', 'GEOMETRY_JSON',
+           'GEOMETRY_COLUMNS', 'dense_flow', 'gray', 'textured', 'flow_geometry', 'classify_flow', 'moving_mask',
+           'footage_line', 'choose_loss', 'movers_measured', 'triangulate_flow', 'fill_inverse_depth',
+           'depth_from_flows', 'triangulated_depth', 'GeometryDepth', 'geometry_scores', 'read_geometry',
+           'geometry_markdown_row', 'with_geometry_row', 'learnable_mask']
 
 # %% ../nbs/11_moving.ipynb #76588fe3
 def dense_flow(a: np.ndarray, b: np.ndarray, preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM) -> tuple:
@@ -80,13 +80,18 @@ def classify_flow(flow: np.ndarray, K, E, R, t, reliable=None, tex=None, tau_s: 
     static point with an inverse depth between the `ref_percentile`-th and the 99th percentile of the static scene's
     would move more than `3 tau_p`) and `moving` (either, where `reliable`); `rho_ref`; `static_reach`, the least
     displacement of such a static point; and the arrays of `flow_geometry`. `tex` (default all): the pixels the
-    percentiles are taken over."""
+    percentiles are taken over. Where at least `ref_percentile`% of them keep their place (flow below `tau_p`: a
+    vehicle alongside that fills much of the frame), the percentiles are those of the pixels that move, where
+    they are a fifth at least (`ref_source` "moving", else "all")."""
     g = flow_geometry(flow, K, E, R, t)
     H, W = flow.shape[:2]
     reliable = np.ones((H, W), bool) if reliable is None else reliable
     tex = np.ones((H, W), bool) if tex is None else tex
     off = (g["sampson"] > tau_s) | ((g["rho"] < 0) & (g["parallax"] > tau_p))
     sel = tex & reliable & ~off
+    stay, ref_source = sel & (np.hypot(flow[..., 0], flow[..., 1]) < tau_p), "all"
+    if sel.sum() and stay.sum() >= ref_percentile / 100 * sel.sum() and (sel & ~stay).sum() >= max(0.2 * sel.sum(), 50):
+        sel, ref_source = sel & ~stay, "moving"          # the far end of the static scene, not the cluster that stays
     rho_ref, rho_hi = (np.percentile(g["rho"][sel], [ref_percentile, 99.0]) if sel.sum() >= 50 else (0.0, 0.0))
     rho_ref, rho_hi = max(float(rho_ref), 0.0), max(float(rho_hi), 0.0)
     a, b, u, v = g.pop("a"), g.pop("b"), g.pop("u"), g.pop("v")
@@ -94,7 +99,7 @@ def classify_flow(flow: np.ndarray, K, E, R, t, reliable=None, tex=None, tau_s: 
     static_reach = _segment_distance(u, v, far[0] / far[2], far[1] / far[2], near[0] / near[2], near[1] / near[2])
     still = (np.hypot(flow[..., 0], flow[..., 1]) < tau_p) & (static_reach > 3 * tau_p)
     return dict(off=off & reliable, still=still & reliable, moving=(off | still) & reliable, rho_ref=rho_ref,
-                static_reach=static_reach, **g)
+                ref_source=ref_source, static_reach=static_reach, **g)
 
 # %% ../nbs/11_moving.ipynb #e9bd8825
 def moving_mask(img_t: np.ndarray, img_s: np.ndarray, K, E=None, R=None, t=None, ok: bool = True,
@@ -102,7 +107,10 @@ def moving_mask(img_t: np.ndarray, img_s: np.ndarray, K, E=None, R=None, t=None,
     """Which target pixels move on their own, between target `img_t` and source `img_s` (RGB or gray, the training
     size) with the five-point pose (E, R, t) of T_{t->s} in K (see `classify_flow`). Returns boolean `(H, W)` masks
     `moving`, `still`, `off`, `reliable` (forward-backward flow error < 1 px, and the source position inside the
-    image), `textured`."""
+    image), `textured`. Without a pose (`ok` False) only the flow is tested: a pixel that keeps its place (flow below
+    `tau_p`) while the scene's textured pixels move by more than `3 tau_p` in the median (where at least a fifth keep
+    their place and a fifth move, the median of those that move; a standing camera that sees one car cross keeps the
+    median of all)."""
     a, b = gray(img_t), gray(img_s)
     f, fb = dense_flow(a, b)
     H, W = a.shape
@@ -114,6 +122,9 @@ def moving_mask(img_t: np.ndarray, img_s: np.ndarray, K, E=None, R=None, t=None,
         return dict(moving=c["moving"], still=c["still"], off=c["off"], reliable=reliable, textured=tex)
     mag = np.linalg.norm(f, axis=-1)
     sel = tex & reliable
+    stay = sel & (mag < tau_p)
+    if sel.sum() and min(stay.sum(), (sel & ~stay).sum()) >= max(0.2 * sel.sum(), 50):
+        sel = sel & ~stay                  # a vehicle alongside that fills much of the frame: the scene's flow is the rest's
     bg = float(np.median(mag[sel])) if sel.any() else 0.0
     still = (mag < tau_p) & reliable & (bg > 3 * tau_p)
     return dict(moving=still, still=still, off=np.zeros_like(still), reliable=reliable, textured=tex)
@@ -145,6 +156,16 @@ def choose_loss(stats: dict | None) -> tuple:
                     "leaves them out of the photometric terms")
     return {}, (f"nothing switched on (followers {100 * f:.2f}% < {100 * FOLLOWERS_ON:.1f}%, moving {100 * m:.1f}% < "
                 f"{100 * MOVING_ON:.0f}% of the textured pixels)")
+
+MOVERS_NOTE = ("some pixels follow the camera or move on their own: the photometric loss cannot learn their depth, and "
+               "the depth net's output there is a guess; `predict` marks them (<frame>_valid.png, 0 there) and gives them "
+               "the depth of the road where they stand (--fill-movers)")
+
+def movers_measured(stats: dict | None) -> bool:
+    """True where `prepare`'s measurement of the footage (`stats`, as `choose_loss` takes it) found things whose depth
+    the photometric loss cannot learn: followers (at least `FOLLOWERS_ON`) or independently moving pixels (at least
+    `MOVING_ON`) of the textured pixels. `predict` and `eval-depth` then fill them by default (`ground_fill`)."""
+    return bool(stats) and (stats.get("followers", 0.0) >= FOLLOWERS_ON or stats.get("moving", 0.0) >= MOVING_ON)
 
 # %% ../nbs/11_moving.ipynb #7a8eeff9
 def _skew(t) -> np.ndarray:

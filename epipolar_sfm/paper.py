@@ -348,6 +348,17 @@ DEVIATIONS += [
               measured=(Measure("final", "results/kitti360-cpu/summary.csv", "depth_abs_rel", (("name", "final"),)),
                         Measure("final+", "results/kitti360-cpu/summary.csv", "depth_abs_rel", (("name", "final+"),))),
               effect="held-out Abs Rel on the KITTI-360 slice"),
+    Deviation("Depth of what moves (beyond the paper)",
+              r"For now, we consider mostly static scenes, i.e. where objects in the scene are rigid.",
+              "Where `prepare` measured followers or moving pixels in the run's footage (`moving.movers_measured` of "
+              "the run's `footage.json`), `predict` and `eval-depth` mark the pixels whose depth the loss cannot learn "
+              "(`moving.learnable_mask`) and give each connected region of them the depth of the road plane where it "
+              "touches the road (`ground_fill.fill_movers`); `eval-depth` reports the valid pixels' scores beside.",
+              "The paper's loss gives a follower no right gradient (it satisfies the epipolar constraint and the "
+              "photometric loss prefers infinity); an upright object on the road is as far as the road where it "
+              "stands (24_ground_fill). On the paper's KITTI runs nothing is measured and nothing changes.",
+              restore=(Flag("--fill-movers", "off", command="predict"), Flag("--fill-movers", "off", command="eval-depth"),
+                       Flag("--valid-mask", "off", command="eval-depth"))),
 ]
 
 # %% ../nbs/33_paper.ipynb #f2b24935

@@ -21,7 +21,7 @@ import numpy as np
 from .core import atomic_path, atomic_write_bytes, atomic_write_text
 from .geometry import resize_intrinsics
 from .kitti import image_size, load_velodyne, make_dir, read_frame, read_raw_calib, velodyne_depth_map, writing
-from .moving import footage_line, moving_mask
+from .moving import MOVERS_NOTE, footage_line, movers_measured, moving_mask
 from .parallel import default_workers
 from .motion_plan import MotionPlan, motion_path, plan_snippets, sequence_motion, store_plan
 from .frame_store import frame_store_dir, resize_frame_to, store_size, write_frame_store
@@ -282,6 +282,7 @@ def prepare_sequence(seq: Sequence, settings: PrepareSettings | None = None) -> 
         fs = footage_stats(seq, c, s.size, motion=s.motion)
         store_footage(seq, fs)
         say(f"{seq.name}: {footage_line(fs)}")
+        if movers_measured(fs): say(f"{seq.name}: {MOVERS_NOTE}")
     except (OSError, ValueError, cv2.error) as e:        # the measurement is advice: never fatal
         fs = None; say(f"{seq.name}: the footage could not be measured ({e}); train uses the loss as configured", err=True)
     w = _failure_warning(c, seq)

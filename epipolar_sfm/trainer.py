@@ -29,8 +29,8 @@ from .depth_metrics import scale_depth
 from .data import KittiRaw, SnippetDataset, collate_snippets, dataset_footage, detect_layout, open_dataset
 from .geometry import inverse_warp, pose_vec2mat
 from .losses import LossConfig, disp_to_depth, total_loss
-from .moving import choose_loss
-from .checkpoints import Checkpoints, TrainState, find_resume, init_weights, restore
+from .moving import MOVERS_NOTE, choose_loss, movers_measured
+from .checkpoints import Checkpoints, TrainState, find_resume, init_weights, restore, write_run_footage
 from .config import TrainConfig, field_help, lr_at, resolve_precision
 from .nets import Nets, autocast, batch_to
 
@@ -127,14 +127,19 @@ def build_datasets(cfg: TrainConfig, verbose: bool = True) -> tuple:
     return train_ds, (None if val is None or len(val) == 0 else _evenly(val, cfg.val_max))
 
 
-def footage_config(cfg: TrainConfig, verbose: bool = True) -> TrainConfig:
+def footage_config(cfg: TrainConfig, verbose: bool = True, run=None) -> TrainConfig:
     """`cfg` with the loss switches that the footage of `cfg.data` calls for (`moving.choose_loss` of the measurements
     `prepare` kept, `data.dataset_footage`), where `cfg.footage` is "auto" and `cfg.loss` does not set them itself.
-    With `verbose`, one line says what was measured and what is switched on."""
-    if cfg.footage != "auto" or not cfg.data: return cfg
+    With `verbose`, one line says what was measured, what is switched on and, where the footage holds pixels whose
+    depth cannot be learned (`moving.movers_measured`), what that means for the depth there. `run`: the run folder,
+    where the measurement is kept (`checkpoints.write_run_footage`) for `predict` and `eval-depth`."""
+    if not cfg.data or (cfg.footage != "auto" and run is None): return cfg
     try: seqs = _open(cfg.data, cfg).sequences
     except (OSError, ValueError): return cfg                 # build_datasets names the problem
     stats = dataset_footage(seqs)
+    if run is not None and stats is not None: write_run_footage(run, stats)
+    if verbose and movers_measured(stats): print(f"footage: {MOVERS_NOTE}")
+    if cfg.footage != "auto": return cfg
     over, why = choose_loss(stats)
     over = {k: v for k, v in over.items() if k not in cfg.loss}
     if verbose and stats is not None:
@@ -457,7 +462,7 @@ def train(cfg: TrainConfig, return_nets: bool = False, _nan_attempts=()):
 # %% ../nbs/22_trainer.ipynb #511b74fa
 def _train(cfg: TrainConfig, rank: int, world: int, device, nan_attempts: frozenset) -> tuple:
     distributed, is0 = world > 1, rank == 0
-    cfg = footage_config(cfg, verbose=is0)                                 # 0. the loss this footage needs
+    cfg = footage_config(cfg, verbose=is0, run=Path(cfg.out) if is0 else None)                                 # 0. the loss this footage needs
     run = Path(cfg.out)
     resume = find_resume(cfg, rank)                                         # 1. resume
     if is0:
@@ -630,8 +635,12 @@ def cli_train(argv: list[str] | None = None) -> int:
     cfg = config_from_args(argv)
     if "--paper" in (sys.argv[1:] if argv is None else argv) and _dist_env()[0] == 0:
         from epipolar_sfm.paper import paper_commands
+        cmds = paper_commands()
+        before = [c for c in cmds if c.split()[1] in ("fivepoint", "prepare")]
+        after = [c for c in cmds if c not in before]
         print("--paper: the paper's reading of the data's five-point cache and snippets also asks for "
-              + "; ".join(paper_commands()) + " (run on the data before training)")
+              + "; ".join(before) + " (run on the data before training)"
+              + (f"; and of the outputs: {'; '.join(after)}" if after else ""))
     try: run = train(cfg)
     except TrainingDiverged as e:
         print(f"epipolar-sfm train: {e}", file=sys.stderr); return 1
