@@ -492,11 +492,21 @@ def _tree_cpu(p) -> float:
         return float("nan")
 
 
-def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float | None = None, kill_when=None) -> dict:
+def read_ledger(ledger: Path | None) -> list:
+    "The runs a ledger holds (`run_stage(..., ledger=)`): [{'started', 'wall_s', 'cpu_s', 'peak_rss_mb', 'ended', 'rc'}]."
+    try: d = json.loads(Path(ledger).read_text())
+    except (TypeError, OSError, ValueError): return []
+    return d if isinstance(d, list) else []
+
+
+def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float | None = None, kill_when=None,
+              ledger: Path | None = None) -> dict:
     """Run `cmd` (a wrapper records its children's largest RSS), its output saved to `log` line by line with the seconds
     since the start; {'rc', 'wall_s', 'peak_rss_mb' (tree, polled), 'max_proc_rss_mb', 'cpu_s', 'killed', 'lines':
     [(s, text)]}. `kill_after`: SIGKILL its whole process group after that many seconds, as a power cut would;
-    `kill_when`: the same as soon as `kill_when()` is true (polled every 0.2 s)."""
+    `kill_when`: the same as soon as `kill_when()` is true (polled every 0.2 s). `ledger`: a JSON file of the runs of
+    one piece of work, this one appended and rewritten every 30 s (and at its end), so that a run killed from outside
+    (a session's end, a power cut) keeps what it cost; 'ledger' in the result lists them all."""
     log.parent.mkdir(parents=True, exist_ok=True)
     rus = log.with_suffix(".rusage.json")
     with contextlib.suppress(FileNotFoundError): rus.unlink()
@@ -505,6 +515,15 @@ def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float |
     p = subprocess.Popen([sys.executable, "-c", _WRAP, str(rus), *map(str, cmd)], stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True, bufsize=1, env=full_env, cwd=ROOT, start_new_session=True)
     lines, killed = [], False
+    runs = read_ledger(ledger) if ledger else []
+    mine = dict(started=time.strftime("%Y-%m-%dT%H:%M:%S"), wall_s=0.0, cpu_s=0.0, peak_rss_mb=0.0, ended=False, rc=None)
+    runs.append(mine)
+    def note_run(final=False):
+        if ledger is None: return
+        mine.update(wall_s=round(time.perf_counter() - t0, 2), cpu_s=round(cpu_polled, 2), peak_rss_mb=round(peak / 2**20, 1))
+        if final: mine.update(ended=True, rc=p.returncode, cpu_s=round(cpu if math.isfinite(cpu) else cpu_polled, 2))
+        atomic_write_text(ledger, json.dumps(runs, indent=1) + "\n")
+    last_note = time.perf_counter()
     with open(log, "w") as f:
         f.write("$ " + " ".join(map(str, cmd)) + "\n")
 
@@ -517,6 +536,7 @@ def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float |
         peak, cpu_polled = 0, 0.0
         while p.poll() is None:
             peak = max(peak, _tree_rss(p)); cpu_polled = max(cpu_polled, _tree_cpu(p)); time.sleep(0.2)
+            if time.perf_counter() - last_note > 30: note_run(); last_note = time.perf_counter()
             if p.poll() is None and ((kill_after is not None and time.perf_counter() - t0 > kill_after)
                                      or (kill_when is not None and kill_when())):
                 cpu_polled = max(cpu_polled, _tree_cpu(p))
@@ -526,8 +546,9 @@ def run_stage(cmd: list, log: Path, env: dict | None = None, kill_after: float |
     try: ru = json.loads(rus.read_text()); maxrss, cpu = ru["maxrss_kb"] / 1024, float(ru.get("cpu_s", "nan"))
     except (OSError, ValueError, KeyError): maxrss = cpu = float("nan")
     cpu = max(cpu, cpu_polled) if math.isfinite(cpu) else cpu_polled      # rusage misses a forkserver's workers
+    note_run(final=True)
     return dict(rc=p.returncode, wall_s=wall, peak_rss_mb=peak / 2**20 if peak else maxrss, max_proc_rss_mb=maxrss,
-                cpu_s=cpu, killed=killed, lines=lines)
+                cpu_s=cpu, killed=killed, lines=lines, ledger=runs)
 
 
 def _json_line(lines) -> dict:
@@ -722,20 +743,23 @@ def measure_fraction(a, fraction: float, save) -> None:
 
     if "prepare" in a.stages:
         timers = logs / "prepare.timers.json"
-        resumed = _begin(work / "prepare.incomplete", lambda: (clean_prepared(raw), timers.unlink(missing_ok=True)))
+        ledger = work / "prepare.ledger.json"          # every run of this prepare, killed ones too: the row sums them
+        resumed = _begin(work / "prepare.incomplete",
+                         lambda: (clean_prepared(raw), timers.unlink(missing_ok=True), ledger.unlink(missing_ok=True)))
         before = disk_usage(raw)["bytes"]
         cmd = [sys.executable, "-c", _PREPARE, timers, raw, "--split", "eigen_zhou_train", "--eigen-gt", "--no-progress",
                "--size", H, W, *(["--workers", a.workers] if a.workers is not None else [])]
         l0 = _load()
-        killed = run_stage(cmd, logs / "prepare_killed.log", kill_after=a.kill_after) if a.kill_after and not resumed else None
+        killed = (run_stage(cmd, logs / "prepare_killed.log", kill_after=a.kill_after, ledger=ledger)
+                  if a.kill_after and not resumed else None)
         if killed and not killed["killed"]: r, killed = killed, None      # it finished before the kill
         elif killed:
             on_disk = kill_census(raw)
             say(f"prepare killed at {killed['wall_s']:.0f} s ({killed['cpu_s']:.0f} CPU s): {on_disk['caches']} caches "
                 f"complete, {on_disk['chunks']} chunks ({on_disk['chunk_units']} pairs) of unfinished sequences on disk")
-            r = run_stage(cmd, logs / "prepare.log")
+            r = run_stage(cmd, logs / "prepare.log", ledger=ledger)
         else:
-            r = run_stage(cmd, logs / "prepare.log")
+            r = run_stage(cmd, logs / "prepare.log", ledger=ledger)
         disk = disk_usage(raw)["bytes"] - before
         if r["rc"]:                          # a failed or interrupted stage keeps the rows measured before
             failed("prepare", r); return
@@ -744,7 +768,12 @@ def measure_fraction(a, fraction: float, save) -> None:
         lines = (killed or r)["lines"]              # the estimate of the whole work: the first run's
         first = lines[0] if lines else (float("nan"), "")
         est = next(((s, l) for s, l in lines if l.startswith("estimate") or "about" in l), None)
-        note = ("RESUMED an interrupted run: the times cover what was left; " if resumed else "") + \
+        runs = r["ledger"]
+        if len(runs) > 1:                             # killed here or by an earlier invocation: the whole work's cost
+            fin = lambda v: v if isinstance(v, (int, float)) and math.isfinite(v) else 0.0
+            r = dict(r, wall_s=sum(fin(x["wall_s"]) for x in runs), cpu_s=sum(fin(x["cpu_s"]) for x in runs),
+                     peak_rss_mb=max(fin(x["peak_rss_mb"]) for x in runs))
+        note = (f"RESUMED: the times sum the {len(runs)} runs of {ledger.name}; " if resumed else "") + \
             f"first line at {first[0]:.1f} s: {first[1][:90]!r}"
         if est: note += f"; estimate at {est[0]:.1f} s: {est[1][:160]!r}"
         if killed:                                    # the row is the cost of the whole work: both runs together
@@ -757,9 +786,7 @@ def measure_fraction(a, fraction: float, save) -> None:
                   f"computed again")
             save(_row("prepare:resume", fraction, on_disk["chunks"], "chunk on disk", r, note=kn, load0=l0)
                  | dict(cpu_per_unit_s=""))                           # not a cost per unit of work: no growth flag
-            r = dict(r, wall_s=killed["wall_s"] + r["wall_s"], cpu_s=killed["cpu_s"] + r["cpu_s"],
-                     peak_rss_mb=max(killed["peak_rss_mb"], r["peak_rss_mb"]),
-                     max_proc_rss_mb=max(killed["max_proc_rss_mb"], r["max_proc_rss_mb"], key=lambda v: v if v == v else -1))
+            r = dict(r, max_proc_rss_mb=max(killed["max_proc_rss_mb"], r["max_proc_rss_mb"], key=lambda v: v if v == v else -1))
             note = kn + "; " + note
             say(kn)
         save(_row("prepare", fraction, pairs, "pair", r, disk, note=note, load0=l0))
