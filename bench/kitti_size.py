@@ -755,6 +755,8 @@ def measure_fraction(a, fraction: float, save) -> None:
         if killed and not killed["killed"]: r, killed = killed, None      # it finished before the kill
         elif killed:
             on_disk = kill_census(raw)
+            kept = read_ledger(ledger); kept[-1]["census"] = on_disk        # what the kill left, for a later rerun too
+            atomic_write_text(ledger, json.dumps(kept, indent=1) + "\n")
             say(f"prepare killed at {killed['wall_s']:.0f} s ({killed['cpu_s']:.0f} CPU s): {on_disk['caches']} caches "
                 f"complete, {on_disk['chunks']} chunks ({on_disk['chunk_units']} pairs) of unfinished sequences on disk")
             r = run_stage(cmd, logs / "prepare.log", ledger=ledger)
@@ -776,17 +778,18 @@ def measure_fraction(a, fraction: float, save) -> None:
         note = (f"RESUMED: the times sum the {len(runs)} runs of {ledger.name}; " if resumed else "") + \
             f"first line at {first[0]:.1f} s: {first[1][:90]!r}"
         if est: note += f"; estimate at {est[0]:.1f} s: {est[1][:160]!r}"
-        if killed:                                    # the row is the cost of the whole work: both runs together
+        cen = runs[-2].get("census") if len(runs) > 1 else None      # the last kill's census (this invocation's or an earlier one's)
+        if cen:                                       # the row is the cost of the whole work: every run together
             b = T.get("build_cache", {})
             reread = b.get("n_units", 0) - b.get("units_computed", 0)     # units the rerun found finished on disk
-            kn = (f"killed at {killed['wall_s']:.0f} s ({killed['cpu_s']:.0f} CPU s) and run again; the times are both runs' "
-                  f"sum: {on_disk['caches']} caches complete and {on_disk['chunks']} chunks ({on_disk['chunk_units']} pairs) "
+            kn = (f"killed at {runs[-2]['wall_s']:.0f} s of its run ({runs[-2]['cpu_s']:.0f} CPU s) and run again; the times "
+                  f"sum all {len(runs)} runs: {cen['caches']} caches complete and {cen['chunks']} chunks ({cen['chunk_units']} pairs) "
                   f"on disk at the kill; the rerun read back {reread} finished pairs and computed {b.get('units_computed', 0)} "
-                  f"of {b.get('n_units', 0)} in unfinished sequences: {on_disk['chunk_units'] - reread} finished pairs "
+                  f"of {b.get('n_units', 0)} in unfinished sequences: {cen['chunk_units'] - reread} finished pairs "
                   f"computed again")
             save(_row("prepare:resume", fraction, on_disk["chunks"], "chunk on disk", r, note=kn, load0=l0)
                  | dict(cpu_per_unit_s=""))                           # not a cost per unit of work: no growth flag
-            r = dict(r, max_proc_rss_mb=max(killed["max_proc_rss_mb"], r["max_proc_rss_mb"], key=lambda v: v if v == v else -1))
+            if killed: r = dict(r, max_proc_rss_mb=max(killed["max_proc_rss_mb"], r["max_proc_rss_mb"], key=lambda v: v if v == v else -1))
             note = kn + "; " + note
             say(kn)
         save(_row("prepare", fraction, pairs, "pair", r, disk, note=note, load0=l0))
