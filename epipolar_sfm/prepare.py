@@ -26,7 +26,7 @@ from .parallel import default_workers
 from .motion_plan import MotionPlan, motion_path, plan_snippets, sequence_motion, store_plan
 from .frame_store import frame_store_dir, resize_frame_to, store_size, write_frame_store
 from .data import (FOOTAGE_VERSION, READERS, FrameFolder, KittiOdometry, KittiRaw, Sequence, detect_layout,
-                               open_dataset, snippet_offsets, split_lines, write_K_file)
+                               open_dataset, snippet_offsets, split_lines, stored_footage, write_K_file)
 
 # %% auto #0
 __all__ = ['FIVEPOINT_MAX_WIDTH', 'FAIL_REMEDY', 'PREPARE_RATE', 'fivepoint_size', 'snippet_plan', 'build_cache', 'footage_stats',
@@ -279,8 +279,10 @@ def prepare_sequence(seq: Sequence, settings: PrepareSettings | None = None) -> 
     say(c.summary()); say(plan_line(seq, c.plan))
     fs = None
     try:
-        fs = footage_stats(seq, c, s.size, motion=s.motion)
-        store_footage(seq, fs)
+        fs = stored_footage(seq)             # a cache read back whole (a rerun): the footage as it was measured
+        if c.stats.get("n_computed", 1) or fs is None or fs.get("size") != list(s.size):
+            fs = footage_stats(seq, c, s.size, motion=s.motion)
+            store_footage(seq, fs)
         say(f"{seq.name}: {footage_line(fs)}")
         if movers_measured(fs): say(f"{seq.name}: {MOVERS_NOTE}")
     except (OSError, ValueError, cv2.error) as e:        # the measurement is advice: never fatal
