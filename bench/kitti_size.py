@@ -953,7 +953,9 @@ def plot(rows: list, path: Path, flags: list):
     for k, s in enumerate(stages):
         if s.endswith(":resume"): continue
         mine = [r for r in rows if r["stage"] == s]
-        col = "cpu_per_unit_s" if all(num(r.get("cpu_per_unit_s")) > 0 for r in mine) else "per_unit_s"   # as the flags judge
+        ends = [min(mine, key=lambda r: num(r["fraction"])), max(mine, key=lambda r: num(r["fraction"]))]
+        col = "cpu_per_unit_s" if all(num(r.get("cpu_per_unit_s")) > 0 for r in ends) else "per_unit_s"   # as the flags judge:
+        # CPU seconds where both ends have them (the shares between without them are left out), else wall seconds
         mine = sorted((num(r["fraction"]), num(r[col]), num(r["peak_rss_mb"])) for r in mine)
         pts = [(f, y, m) for f, y, m in mine if math.isfinite(y) and y > 0]
         if not pts: continue

@@ -358,7 +358,11 @@ DEVIATIONS += [
               "photometric loss prefers infinity); an upright object on the road is as far as the road where it "
               "stands (24_ground_fill). On the paper's KITTI runs nothing is measured and nothing changes.",
               restore=(Flag("--fill-movers", "off", command="predict"), Flag("--fill-movers", "off", command="eval-depth"),
-                       Flag("--valid-mask", "off", command="eval-depth"))),
+                       Flag("--valid-mask", "off", command="eval-depth")),
+              measured=tuple(Measure(f"{w}, {k}", "results/own-footage/results.csv", col, (("footage", f"kitti360-{w}"),))
+                             for w in ("queue", "lorry") for k, col in (("as predicted", "abs_rel_unfilled"), ("filled", "abs_rel_filled"))),
+              effect="held-out Abs Rel (all pixels) of the README recipe on the real KITTI-360 footage with a car pasted 9 m "
+                     "ahead (queue) and a lorry pasted alongside (`bench/own_footage.py`), as predicted and with what moves filled"),
 ]
 
 # %% ../nbs/33_paper.ipynb #f2b24935

@@ -95,7 +95,9 @@ def test_cli_flags_over_paper_and_paper_over_a_config(tmp_path):
 
 
 def test_paper_commands_are_flags_of_their_commands():
-    assert paper_commands() == ["epipolar-sfm fivepoint --method ransac", "epipolar-sfm prepare --no-motion-plan"]
+    assert paper_commands() == ["epipolar-sfm fivepoint --method ransac", "epipolar-sfm prepare --no-motion-plan",
+                                "epipolar-sfm predict --fill-movers off", "epipolar-sfm eval-depth --fill-movers off",
+                                "epipolar-sfm eval-depth --valid-mask off"]
 
 
 @pytest.mark.skipif(repo_root() is None or not (repo_root() / "results").is_dir(), reason="no results/ in this checkout")

@@ -87,7 +87,7 @@ def test_readme_is_a_front_page():
 
 
 def test_readme_kitti_figures_are_the_kitti_size_study():
-    "README's *Training on KITTI* figures (hours, pairs, disk, memory) are what results/kitti-size extrapolates."
+    "README's *Training on KITTI* figures (hours, pairs, disk, memory) are what results/kitti-size measures and extrapolates."
     import pandas as pd
     from epipolar_sfm.studies import report
     folder = ROOT / "results" / "kitti-size"
@@ -98,4 +98,4 @@ def test_readme_kitti_figures_are_the_kitti_size_study():
     assert f"about {e['hours'][2]:.1f} h on 2 cores" in section and f"about {e['hours'][16]:.1f} h on 16" in section
     assert f"about {round(e['pairs'] / 500) * 500:,} five-point pairs" in section
     assert f"about {e['disk_gb']:.0f} GB" in section and f"about {e['peak_rss_mb'] / 1024:.1f} GB of memory" in section
-    assert f"from {100 * e['fraction']:g}%" in section
+    assert (f"measured at 100%" if e["fraction"] == 1 else f"from {100 * e['fraction']:g}%") in section

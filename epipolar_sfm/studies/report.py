@@ -317,13 +317,16 @@ def _num(v) -> float:
     except (TypeError, ValueError): return float("nan")
 
 def kitti_size_cost(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per stage and share: the cost per unit (CPU seconds where measured, else wall) and its basis, from the rows of
-    `stages.csv`."""
+    """Per stage and share: the cost per unit and its basis, from the rows of `stages.csv`, as `bench/kitti_size.py`
+    judges growth: CPU seconds where the stage's smallest and largest shares both have them (a share between without
+    them left blank), else wall seconds."""
     r = rows.copy()
-    cpu, wall = r["cpu_per_unit_s"].map(_num), r["per_unit_s"].map(_num)
-    r["cost"] = cpu.where(cpu > 0, wall)
-    r["basis"] = np.where(cpu > 0, "CPU s", "s")
-    return r
+    r["cpu"], r["wall"], r["f"] = r["cpu_per_unit_s"].map(_num), r["per_unit_s"].map(_num), r["fraction"].map(_num)
+    on_cpu = {s: bool((g.sort_values("f").cpu.iloc[[0, -1]] > 0).all()) for s, g in r.groupby("stage")}
+    use = r.stage.map(on_cpu).astype(bool)
+    r["cost"] = r["cpu"].where(use, r["wall"]).where(~use | (r["cpu"] > 0))
+    r["basis"] = np.where(use, "CPU s", "s")
+    return r.drop(columns=["cpu", "wall", "f"])
 
 def kitti_size_extrapolation(rows: pd.DataFrame, cores=(2, 16, 64)) -> dict:
     """`prepare` at the whole split, from the largest share measured: pairs, hours on each number of `cores` (the main
@@ -354,7 +357,7 @@ def kitti_size_markdown(folder) -> str:
         by = dict(zip(g.fraction.map(_num), g.cost))
         fl = flags.get(s)
         grow = f"x{fl['growth']:.2f} ({fl['basis']})" + (" FLAGGED" if fl["flagged"] else "") if fl else ""
-        out.append([s, f"{g.basis.iloc[0]} per {g.unit.iloc[0]}", *[f"{by[x]:.4g}" if x in by else "" for x in fr], grow,
+        out.append([s, f"{g.basis.iloc[0]} per {g.unit.iloc[0]}", *[f"{by[x]:.4g}" if x in by and by[x] == by[x] else "" for x in fr], grow,
                     f"{_num(g.peak_rss_mb.iloc[-1]):.0f}"])
     e = kitti_size_extrapolation(rows)
     inv = meta.get("invocations", [])
