@@ -160,8 +160,9 @@ def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: f
     if len(pts_t) != len(pts_s): raise ValueError(f"pts_t, pts_s: expected the same N, got {len(pts_t)} and {len(pts_s)}")
     n = len(pts_t)
     if n < max(min_matches, 5): return _fail(f"too few matches: {n} < {max(min_matches, 5)}", n)
-    flow = np.median(np.linalg.norm(pts_s - pts_t, axis=1))
-    if flow < min_parallax: return _fail(f"no motion: median flow {flow:.2f} px < {min_parallax} px", n)
+    moving = int((np.linalg.norm(pts_s - pts_t, axis=1) >= min_parallax).sum())   # not the median: see above
+    if moving < min_inliers:
+        return _fail(f"no motion: {moving} of {n} matches move {min_parallax} px or more, {min_inliers} needed", n)
     try:
         E, mask = cv2.findEssentialMat(pts_t, pts_s, K, method=METHODS[method], prob=prob,
                                        threshold=float(threshold), maxIters=int(max_iters))
