@@ -146,10 +146,13 @@ def _essential_np(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 # %% ../nbs/05_fivepoint.ipynb #37afb685
 def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: float = 0.5,
                            prob: float = 0.999, max_iters: int = 1000, min_matches: int = 20,
-                           min_inliers: int = 15, min_parallax: float = 0.5, with_E: bool = True) -> FivePointResult:
+                           min_inliers: int = 15, min_parallax: float = 0.5, stay_share: float = 0.2,
+                           with_E: bool = True) -> FivePointResult:
     """Five-point E_{t->s} and pose from matched pixels `pts_t`, `pts_s` `(N, 2)` of the target and source
     images (intrinsics `K` `(3, 3)` of those images). `threshold` and `min_parallax` are in pixels of them;
-    `method`: one of `METHODS` ('magsac' = cv2.USAC_MAGSAC, 'ransac' = cv2.RANSAC)."""
+    `method`: one of `METHODS` ('magsac' = cv2.USAC_MAGSAC, 'ransac' = cv2.RANSAC). Where at least a share
+    `stay_share` of the matches keep their place (flow below `min_parallax`) and as many move, E is fitted to
+    those that move (`n_matches` counts all)."""
     K = check_intrinsics(K)
     if method not in METHODS: raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
     if not threshold > 0: raise ValueError(f"threshold: expected a positive number of pixels, got {threshold!r}")
@@ -160,16 +163,18 @@ def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: f
     if len(pts_t) != len(pts_s): raise ValueError(f"pts_t, pts_s: expected the same N, got {len(pts_t)} and {len(pts_s)}")
     n = len(pts_t)
     if n < max(min_matches, 5): return _fail(f"too few matches: {n} < {max(min_matches, 5)}", n)
-    moving = int((np.linalg.norm(pts_s - pts_t, axis=1) >= min_parallax).sum())   # not the median: see above
-    if moving < min_inliers:
-        return _fail(f"no motion: {moving} of {n} matches move {min_parallax} px or more, {min_inliers} needed", n)
+    moves = np.linalg.norm(pts_s - pts_t, axis=1) >= min_parallax          # not the median flow: see above
+    if moves.sum() < min_inliers:
+        return _fail(f"no motion: {int(moves.sum())} of {n} matches move {min_parallax} px or more, {min_inliers} needed", n)
+    if min(moves.sum(), n - moves.sum()) >= stay_share * n:   # a vehicle alongside: fit to the matches that move
+        pts_t, pts_s = pts_t[moves], pts_s[moves]
     try:
         E, mask = cv2.findEssentialMat(pts_t, pts_s, K, method=METHODS[method], prob=prob,
                                        threshold=float(threshold), maxIters=int(max_iters))
         if E is None or E.shape[0] < 3 or E.shape[1] != 3: return _fail("no solution: findEssentialMat found no E", n)
         E = E[:3]
         if not np.isfinite(E).all(): return _fail("no solution: non-finite E", n)
-        inl = mask.reshape(-1) > 0 if mask is not None and len(mask) == n else np.ones(n, bool)
+        inl = mask.reshape(-1) > 0 if mask is not None and len(mask) == len(pts_t) else np.ones(len(pts_t), bool)
         if inl.sum() < min_inliers: return _fail(f"too few inliers: {int(inl.sum())} < {min_inliers}", n, int(inl.sum()))
         pin_t, pin_s = pts_t[inl], pts_s[inl]                    # cheirality on the robust inliers only
         n_in, R, t, mask2 = cv2.recoverPose(E, pin_t, pin_s, K)
