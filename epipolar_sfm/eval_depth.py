@@ -24,7 +24,7 @@ from .depth_metrics import (METRIC_NAMES, METRICS, SCALINGS, DepthAccumulator, c
 from .depth_truth import ImprovedGT, VelodyneGT, eigen_test_items
 from .eval_cache import cached_eval
 from .geometry import resize_intrinsics
-from .ground_fill import fill_movers
+from .ground_fill import MOVER_MODES, check_mover_modes, fill_movers
 from .inference import TrainedModel, load_checkpoint, predict_depth_tensor, predict_pose, source_indices
 from .kitti import read_frames, read_raw_calib
 from .metric import camera_height_scale, ground_axis, parse_ground_normal, run_camera_height, sequence_scale
@@ -206,16 +206,11 @@ def _checked_fit(st) -> tuple:
     elif max_tilt is not None: ground_axis("down", max_tilt_deg=max_tilt)
     return fit_kw, max_tilt, normal
 
-MOVER_OPTIONS = ("auto", "on", "off")
+MOVER_OPTIONS = MOVER_MODES
 
 def _checked_movers(valid_mask, fill_movers) -> tuple:
     "`valid_mask` and `fill_movers`, each 'auto', 'on' or 'off'; the fill needs the valid mask (not 'off')."
-    for name, v in (("valid_mask", valid_mask), ("fill_movers", fill_movers)):
-        if not (isinstance(v, str) and v in MOVER_OPTIONS): raise ValueError(f"{name}: expected 'auto', 'on' or 'off', got {v!r}")
-    if fill_movers == "on" and valid_mask == "off":
-        raise ValueError("valid_mask, fill_movers: the fill sets the pixels that the valid mask finds invalid; fill_movers 'on' "
-                         "needs valid_mask 'on' or 'auto', got 'off'")
-    return valid_mask, fill_movers
+    return check_mover_modes(valid_mask, fill_movers)
 
 def _resolved_movers(valid_mask: str, fill_movers: str, run) -> tuple:
     """(valid_mask, fill_movers), each 'on' or 'off': 'auto' is 'on' where the run folder `run` measured movers in its

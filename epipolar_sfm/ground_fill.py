@@ -11,7 +11,7 @@ import numpy as np
 from .geometry import check_intrinsics
 
 # %% auto #0
-__all__ = ['plane_depth', 'road_mask', 'ground_contact_fill', 'fill_movers']
+__all__ = ['MOVER_MODES', 'plane_depth', 'road_mask', 'ground_contact_fill', 'fill_movers', 'check_mover_modes']
 
 # %% ../nbs/24_ground_fill.ipynb #3d7b7a38
 def _plane(plane) -> tuple:
@@ -118,3 +118,17 @@ def fill_movers(depth, invalid, K, rows=(0.55, 1.0), tol: float = 0.1, **fit_kw)
                     plane=None, reason=str(e))
     plane = dict(normal=fit["normal"], height=fit["height"])
     return dict(ground_contact_fill(d, inv, K, plane, tol=tol), plane=plane, reason=None)
+
+# %% ../nbs/24_ground_fill.ipynb #96a6f5b6
+MOVER_MODES = ("auto", "on", "off")
+
+def check_mover_modes(valid_mask, fill_movers) -> tuple:
+    """`(valid_mask, fill_movers)` checked (ValueError naming the argument): each one of `MOVER_MODES`, and
+    `fill_movers` 'on' only with `valid_mask` 'on' or 'auto' (the fill sets the pixels the masks find invalid)."""
+    for name, v in (("valid_mask", valid_mask), ("fill_movers", fill_movers)):
+        if not (isinstance(v, str) and v in MOVER_MODES):
+            raise ValueError(f"{name}: expected one of {', '.join(MOVER_MODES)}, got {v!r}")
+    if fill_movers == "on" and valid_mask == "off":
+        raise ValueError("fill_movers, valid_mask: the fill sets the pixels that the validity masks find invalid; "
+                         "fill_movers 'on' needs valid_mask 'on' or 'auto', got 'off'")
+    return valid_mask, fill_movers

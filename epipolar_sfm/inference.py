@@ -153,7 +153,7 @@ from .checkpoints import read_run_footage
 from .data import intrinsics_matrix, read_K_file
 from .kitti import read_odometry_calib
 from .geometry import resize_intrinsics
-from .ground_fill import fill_movers
+from .ground_fill import MOVER_MODES, check_mover_modes, fill_movers
 from .moving import MOVERS_NOTE, learnable_mask, movers_measured
 from .outputs import DepthVideo, colorize, write_depth_ply
 
@@ -334,16 +334,12 @@ def _sequence_scale(frames: list, depths: list, rel, K, s: PredictSettings, grou
     return scale, source, scales
 
 # %% ../nbs/26_inference.ipynb #1a7b661a
-_MASK_MODES = ("auto", "on", "off")
+_MASK_MODES = MOVER_MODES
 _NEED_K = "the frames' intrinsics K (--K FX FY CX CY, pixels at the frames' resolution, or K.txt beside the frames)"
 
 def _checked_masks(s: PredictSettings, n: int) -> None:
     "`valid_mask` and `fill_movers` checked: their modes, the fill without masks, masks on without `K` or a neighbour."
-    for name in ("valid_mask", "fill_movers"):
-        if getattr(s, name) not in _MASK_MODES:
-            raise ValueError(f"{name}: expected one of {', '.join(_MASK_MODES)}, got {getattr(s, name)!r}")
-    if s.fill_movers == "on" and s.valid_mask == "off":
-        raise ValueError("fill_movers, valid_mask: the fill needs the validity masks (--fill-movers on with --valid-mask off)")
+    check_mover_modes(s.valid_mask, s.fill_movers)
     name = "valid_mask" if s.valid_mask == "on" else "fill_movers" if s.fill_movers == "on" else None
     if name is not None and s.K is None: raise ValueError(f"{name}: on needs the validity masks, which need {_NEED_K}")
     if name is not None and n < 2:

@@ -164,9 +164,9 @@ def write_resized(seq: Sequence, out_dir, size=(128, 416), progress: bool = True
 
 # %% ../nbs/16_prepare.ipynb #f77e76e1
 FAIL_REMEDY = {
-    "no motion": "the camera hardly moves between these frames at the estimation size: estimate at the full "
-                 "resolution (--fivepoint-size full) or train at a larger --size (sources further apart are chosen "
-                 "by the measured motion, --min-flow)",
+    "no motion": "too few matches move by half a pixel: the camera stands or creeps in these pairs; for slow footage "
+                 "estimate at the full resolution (--fivepoint-size full) or choose sources further apart (--min-flow); "
+                 "a standing camera's snippets are left out by the motion plan (--static-flow)",
     "no parallax": "little translation (standing still or turning on the spot): --fivepoint-size full helps for "
                    "slow motion; a camera that only turns gives no depth",
     "too few matches": "too little texture or too much blur at the estimation size: try --fivepoint-size full",
