@@ -5,9 +5,8 @@ weights of a seed, on a few batches of a training world. Prints a table (one row
     python bench/grad_balance.py --data runs/synthetic-cpu-claims/data/world-0-train     # the claims study's world
     python bench/grad_balance.py --data runs/kitti360-cpu/data/train --variants final final+ --loss '{"automask_threshold": 0.05}'
 
-Measured (synthetic world 0 of synthetic-cpu-claims, seed 0, 208x64, width 0.25, first batch):
-final 0.592 / 8.58 / 6.86, first-order 0.592 / 2.23 / 6.86, final+ (tau 0.05) 0.679 / 8.58 / 6.86: at the start the
-data term is 12-15 times smaller than the regularisers in `final` (see nbs/17_losses, the final+ diagnosis).
+Its table on the claims study's world (seed 0, first batch) and what it shows are in nbs/17_losses.ipynb, under the
+final+ diagnosis.
 """
 from __future__ import annotations
 

@@ -119,7 +119,7 @@ def fill_movers(depth, invalid, K, rows=(0.55, 1.0), tol: float = 0.1, **fit_kw)
     plane = dict(normal=fit["normal"], height=fit["height"])
     return dict(ground_contact_fill(d, inv, K, plane, tol=tol), plane=plane, reason=None)
 
-# %% ../nbs/24_ground_fill.ipynb #96a6f5b6
+# %% ../nbs/24_ground_fill.ipynb #525d1ad7
 MOVER_MODES = ("auto", "on", "off")
 
 def check_mover_modes(valid_mask, fill_movers) -> tuple:

@@ -23,10 +23,24 @@ __all__ = ['MOTION_VERSION', 'frame_motion', 'motion_path', 'frame_names', 'sequ
            'store_plan', 'plan_snippets']
 
 # %% ../nbs/12_motion_plan.ipynb #2a786a00
-MOTION_VERSION = 1
+MOTION_VERSION = 2
+
+def _scene_flow(xy: np.ndarray, mag: np.ndarray, shape, still: float = 0.5, cells: int = 8) -> float:
+    """The median of the flows `mag` (pixels) of corners at `xy` `(N, 2)` in an image of `shape` (H, W): of all of
+    them, or of those that move (`mag` >= `still`) where a fifth at least keep their place, a fifth move, and more
+    than half of the image's cells with corners (square cells, `cells` across) move in the median."""
+    stay = mag < still
+    if min(stay.mean(), 1 - stay.mean()) >= 0.2:
+        c = shape[1] / cells
+        cell = (xy[:, 1] // c).astype(int) * (cells + 1) + (xy[:, 0] // c).astype(int)
+        _, inv = np.unique(cell, return_inverse=True)
+        if np.mean([np.median(mag[inv == j]) >= still for j in range(inv.max() + 1)]) > 0.5:
+            return float(np.median(mag[~stay]))           # a vehicle alongside: the scene is what moves
+    return float(np.median(mag))
 
 def _median_flow(a: np.ndarray, b: np.ndarray, max_corners: int = 400) -> float:
-    "Median displacement (pixels) of Shi-Tomasi corners of gray `a` tracked into gray `b` (forward-backward checked)."
+    """The scene's displacement (pixels) of Shi-Tomasi corners of gray `a` tracked into gray `b` (forward-backward
+    checked): `_scene_flow`, the median of all of them unless a vehicle alongside holds many."""
     if a.shape == b.shape and np.array_equal(a, b): return 0.0          # a repeated frame: no motion, exactly
     p0 = cv2.goodFeaturesToTrack(a, maxCorners=max_corners, qualityLevel=0.01, minDistance=7, blockSize=7)
     if p0 is None or len(p0) < 8: return float("nan")
@@ -36,7 +50,7 @@ def _median_flow(a: np.ndarray, b: np.ndarray, max_corners: int = 400) -> float:
     p0r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, **lk)
     good = (st.ravel() > 0) & (st2.ravel() > 0) & (np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1) < 1.0)
     if good.sum() < 8: return float("nan")
-    return float(np.median(np.linalg.norm((p1 - p0).reshape(-1, 2)[good], axis=1)))
+    return _scene_flow(p0.reshape(-1, 2)[good], np.linalg.norm((p1 - p0).reshape(-1, 2)[good], axis=1), a.shape)
 
 def frame_motion(frames, width: int = 512, progress: bool = False, desc: str = "motion") -> np.ndarray:
     """Median optical flow between consecutive frames, `(N-1,)`, in pixels of the original frames: corners tracked
