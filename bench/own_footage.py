@@ -45,7 +45,10 @@ steps, minutes, and the scores of `eval-depth`:
   abs_rel_unfilled     Abs Rel over all pixels, as predicted
   const_abs_rel        the constant depth's Abs Rel over all pixels
   abs_rel_valid        Abs Rel over the valid pixels (`--valid-mask on`: those whose depth the loss can learn), as
-                       predicted (the fill leaves them as they are); const_abs_rel_valid: the constant's there
+                       predicted (the fill leaves them as they are); const_abs_rel_valid: the constant's there. Both
+                       with each image's median scale, which the invalid pixels' guess helps to set
+  abs_rel_valid_scaled the same, with the prediction and the constant median-scaled on the valid pixels alone
+                       (eval-depth's `valid_scaled`); const_abs_rel_valid_scaled
   valid_share          the share of the scored ground truth's pixels that are valid (eval-depth's)
   filled_share         the share of a frame's pixels that the fill changed, over the frames (eval-depth's)
 `follower_depth` and `lorry_depth` are of the prediction as predicted. The eval step needs `eval-depth`'s
@@ -375,7 +378,7 @@ FOOTAGE = {"kitti360-stop": make_kitti360_stop,
 
 EVAL_FLAGS = ["--valid-mask", "on", "--fill-movers", "on"]
 EVAL_COLUMNS = ["abs_rel_unfilled", "abs_rel_filled", "const_abs_rel", "abs_rel_valid", "const_abs_rel_valid",
-                "valid_share", "filled_share"]
+                "abs_rel_valid_scaled", "const_abs_rel_valid_scaled", "valid_share", "filled_share"]
 
 
 def eval_flags_missing() -> list:
@@ -393,14 +396,18 @@ def eval_command(run: Path, eval_args: list, out_dir: Path) -> list:
 def eval_columns(r: dict) -> dict:
     """The CSV's columns of an eval-depth result JSON `r` (of `eval_command`): Abs Rel over all pixels as predicted
     (`unfilled`) and filled (the top level's), the constant's, over the valid pixels (as predicted: the fill leaves
-    them; the constant's), the valid and the filled shares. A column whose part `r` lacks is None."""
+    them; the constant's), the same on the valid pixels' own scale, the valid and the filled shares. A column whose part
+    `r` lacks is None."""
     sub, unf, fill = r.get("subsets") or {}, r.get("unfilled"), r.get("fill")
     valid = ((unf or {}).get("subsets") or {}).get("valid") or sub.get("valid")
+    scaled = ((unf or {}).get("subsets") or {}).get("valid_scaled") or sub.get("valid_scaled")
     return dict(abs_rel_unfilled=(unf or r)["model"]["abs_rel"],
                 abs_rel_filled=r["model"]["abs_rel"] if unf is not None else None,
                 const_abs_rel=r["constant"]["abs_rel"],
                 abs_rel_valid=valid["model"]["abs_rel"] if valid else None,
                 const_abs_rel_valid=sub["valid"]["constant"]["abs_rel"] if "valid" in sub else None,
+                abs_rel_valid_scaled=scaled["model"]["abs_rel"] if scaled else None,
+                const_abs_rel_valid_scaled=sub["valid_scaled"]["constant"]["abs_rel"] if "valid_scaled" in sub else None,
                 valid_share=r.get("valid_share"),
                 filled_share=(fill or {}).get("filled_share"))
 
@@ -507,7 +514,8 @@ def main(argv=None) -> int:
     if not rows: return 1
     df = pd.DataFrame(rows)
     cols = ["footage", "followers", "pasted_share", "loss", "steps", "minutes", "abs_rel_unfilled", "abs_rel_filled",
-            "abs_rel_valid", "const_abs_rel", "const_abs_rel_valid", "valid_share", "filled_share"]
+            "abs_rel_valid", "const_abs_rel", "const_abs_rel_valid", "abs_rel_valid_scaled", "const_abs_rel_valid_scaled",
+            "valid_share", "filled_share"]
     print(df[[c for c in cols if c in df]].to_string(index=False))
     folders = [out] + ([Path(a.results)] if a.results else [])
     _write_results(df, folders)

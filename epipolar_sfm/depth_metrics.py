@@ -221,8 +221,11 @@ class DepthAccumulator:
         self.rows, self.const_rows, self.ratios, self.n_empty, self.index = [], [], [], 0, 0
         self.subsets = {"all": (DepthErrorSums(), DepthErrorSums())}
 
-    def add(self, gt, pred, subsets: dict | None = None, name=None, scale: float | None = None, info: dict | None = None):
-        "Score one image; `scale` its factor under scaling 'camera-height' (only there); `info` is added to its row."
+    def add(self, gt, pred, subsets: dict | None = None, name=None, scale: float | None = None, info: dict | None = None,
+            rescaled: dict | None = None):
+        """Score one image; `scale` its factor under scaling 'camera-height' (only there); `info` is added to its row.
+        `rescaled` {name: bool (H, W)}: subsets scored, under scaling 'median', with the prediction and the constant
+        median-scaled on the subset's own pixels (under the other scalings, as `subsets`)."""
         if self.scaling == "camera-height":
             if scale is None or not (isinstance(scale, (int, float, np.floating)) and math.isfinite(scale) and scale > 0):
                 raise ValueError(f"scale: scaling 'camera-height' needs each image's scale > 0 (metric.camera_height_scale), got {scale!r}")
@@ -251,16 +254,20 @@ class DepthAccumulator:
         self.rows.append({**row, "ratio": ratio, **extra, "n_pixels": int(g.size), **(info or {}),
                           **({"name": str(name)} if name is not None else {})})
         self.const_rows.append(compute_depth_errors(g, c)); self.ratios.append(ratio)
-        for key, sel in (("all", None), *((subsets or {}).items())):
-            if key != "all" and sel is None: continue
-            if key not in self.subsets: self.subsets[key] = (DepthErrorSums(), DepthErrorSums())
-            if sel is not None:
-                sel = np.asarray(sel, dtype=bool)
-                if sel.shape != gt.shape: raise ValueError(f"subsets[{key!r}]: expected a mask of shape {gt.shape}, got {sel.shape}")
-                sel = sel[mask]
-            sm, sc = self.subsets[key]
-            sm.add(g if sel is None else g[sel], p if sel is None else p[sel])
-            sc.add(g if sel is None else g[sel], c if sel is None else c[sel])
+        for group, items in (("subsets", (("all", None), *((subsets or {}).items()))), ("rescaled", (rescaled or {}).items())):
+            for key, sel in items:
+                if key != "all" and sel is None: continue
+                if key not in self.subsets: self.subsets[key] = (DepthErrorSums(), DepthErrorSums())
+                if sel is not None:
+                    sel = np.asarray(sel, dtype=bool)
+                    if sel.shape != gt.shape: raise ValueError(f"{group}[{key!r}]: expected a mask of shape {gt.shape}, got {sel.shape}")
+                    sel = sel[mask]
+                gs, ps, cs = (g, p, c) if sel is None else (g[sel], p[sel], c[sel])
+                if group == "rescaled" and self.median_scaling and gs.size:          # the subset's own median scale
+                    ps = scale_and_clip(gs, p_raw[sel], True, self.min_depth, self.max_depth)[0]
+                    cs = scale_and_clip(gs, np.ones_like(gs), True, self.min_depth, self.max_depth)[0]
+                sm, sc = self.subsets[key]
+                sm.add(gs, ps); sc.add(gs, cs)
         return row
 
     def result(self) -> dict:

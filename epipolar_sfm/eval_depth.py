@@ -31,7 +31,7 @@ from .metric import camera_height_scale, ground_axis, parse_ground_normal, run_c
 from .moving import learnable_mask, movers_measured
 
 # %% auto #0
-__all__ = ['MOVER_OPTIONS', 'select_frames', 'gt_sequences', 'load_model', 'predict_depth_batch', 'check_layout',
+__all__ = ['MOVER_OPTIONS', 'SUBSET_WORDS', 'select_frames', 'gt_sequences', 'load_model', 'predict_depth_batch', 'check_layout',
            'DepthEvalSettings', 'pose_translations', 'DepthSource', 'sequence_grounds', 'evaluate_depth',
            'format_depth_table', 'movers_line', 'scale_error_line', 'cli_eval_depth']
 
@@ -307,6 +307,7 @@ class DepthEvalSettings:
             s["ground_normal"] = self.ground_normal if isinstance(self.ground_normal, str) else list(self.ground_normal)
         for k in ("valid_mask", "fill_movers"):
             if getattr(self, k) == "on": s[k] = "on"
+        if self.valid_mask == "on": s["valid_subsets"] = ["valid", "invalid", "valid_scaled"]
         return s
 
 # %% ../nbs/30_eval_depth.ipynb #7d066655
@@ -567,12 +568,14 @@ class _DepthScores:
 
     def add(self, item, target, pred, scale=None, info=None, seq_acc=None, seq_scale=None, valid=None) -> bool:
         """Add one image to every cap's accumulator (and to `seq_acc` at the main cap); False when it has no ground truth.
-        `valid`: its learnable pixels (bool, any size), scored as the subsets `valid` and `invalid`."""
+        `valid`: its learnable pixels (bool, any size), scored as the subsets `valid` and `invalid` (on the image's scale)
+        and `valid_scaled` (the valid pixels median-scaled on their own, `DepthAccumulator.add`'s `rescaled`)."""
         g = self.source.truth(item[0])
         if g is None: return False
-        subsets = self.source.subsets(item[0], target, g)
-        if valid is not None: subsets.update(self._valid(valid, g))
-        for acc in self.accs.values(): acc.add(g, pred, subsets, name=item[1], scale=scale, info=info)
+        subsets, rescaled = self.source.subsets(item[0], target, g), None
+        if valid is not None:
+            subsets.update(self._valid(valid, g)); rescaled = {"valid_scaled": subsets["valid"]}
+        for acc in self.accs.values(): acc.add(g, pred, subsets, name=item[1], scale=scale, info=info, rescaled=rescaled)
         if seq_acc is not None: seq_acc.add(g, pred, None, name=item[1], scale=seq_scale)
         return True
 
@@ -655,9 +658,11 @@ def evaluate_depth(ckpt_or_model, data, *, device="auto", cache: bool = True, fo
                        out_dir=out_dir, cache=cache, force=force)
 
 # %% ../nbs/30_eval_depth.ipynb #12bd7c52
+SUBSET_WORDS = {"valid_scaled": "valid pixels, scaled on them"}
+
 def format_depth_table(result: dict, name: str = "model", subsets: bool = True) -> str:
     """A Markdown table of an `evaluate_depth` result: the model (with the fill: filled, and as predicted at the main cap)
-    and the constant-depth baseline at each cap, and the subsets (with the valid mask: `valid`, `invalid`)."""
+    and the constant-depth baseline at each cap, and the subsets (with the valid mask: `valid`, `valid_scaled`, `invalid`)."""
     head = "| rows | cap | " + " | ".join(METRIC_NAMES[k] for k in METRICS) + " |"
     lines = [head, "|" + "---|" * (len(METRICS) + 2)]
     fmt = lambda v: "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4f}"
@@ -675,11 +680,11 @@ def format_depth_table(result: dict, name: str = "model", subsets: bool = True) 
                      + " | ".join(fmt(sm["model"][k]) for k in METRICS) + " |")
     if subsets:
         main = result.get("subsets", {})
-        for key in [k for k in ("valid", "invalid", "moving", "static", "low_texture", "textured", "all") if k in main]:
-            n = main[key]["model"].get("n_pixels", 0)
-            lines.append(row(f"{filled}, {key} pixels (pooled, n={n})", main_cap, main[key]["model"]))
-            if un and key in un["subsets"]: lines.append(row(f"{name}, as predicted, {key} pixels", main_cap, un["subsets"][key]["model"]))
-            lines.append(row(f"constant, {key} pixels (pooled, n={n})", main_cap, main[key]["constant"]))
+        for key in [k for k in ("valid", "valid_scaled", "invalid", "moving", "static", "low_texture", "textured", "all") if k in main]:
+            n, what = main[key]["model"].get("n_pixels", 0), SUBSET_WORDS.get(key, f"{key} pixels")
+            lines.append(row(f"{filled}, {what} (pooled, n={n})", main_cap, main[key]["model"]))
+            if un and key in un["subsets"]: lines.append(row(f"{name}, as predicted, {what}", main_cap, un["subsets"][key]["model"]))
+            lines.append(row(f"constant, {what} (pooled, n={n})", main_cap, main[key]["constant"]))
     return "\n".join(lines)
 
 def movers_line(r: dict) -> str | None:

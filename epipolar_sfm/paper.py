@@ -311,7 +311,10 @@ DEVIATIONS += [
               r"using matches between features extracted using SiftGPU \cite{wu2007siftgpu} … the value of "
               r"$\hat{\Tilde{p}}^TE\Tilde{p}$ is minimized in a RANSAC\cite{fischler1981random} like setting",
               "OpenCV's SIFT (ratio test 0.8, mutual check) and Nistér's five-point solver in `findEssentialMat` with "
-              "USAC_MAGSAC at 0.5 px (`fivepoint`); `prepare` estimates E at most 832 pixels wide.",
+              "USAC_MAGSAC at 0.5 px (`fivepoint`); `prepare` estimates E at most 832 pixels wide. Where a fifth of "
+              "the matches keep their place and as many move (a vehicle alongside; at most 5% do "
+              "on the 50 pairs of KITTI odometry 06 at 832 px), E is fitted to "
+              "those that move.",
               "SiftGPU needs a GPU with OpenGL or CUDA, OpenCV's SIFT runs everywhere; MAGSAC++ gives a median "
               "translation-direction error a third of RANSAC's at 416x128 on the real slice (05_fivepoint, "
               "*Measurements that chose the defaults*).",
@@ -320,7 +323,8 @@ DEVIATIONS += [
               r"We exclude static scenes and test image sequences from our training set",
               "`prepare` also measures each sequence's motion and picks each target's source stride (the nearest "
               "source at least 2 px away at the training size, at most 8 frames), leaving out the snippets of a "
-              "standing camera; at KITTI's speeds the stride is 1, and the static-frame list applies as well.",
+              "standing camera; at KITTI's speeds the stride is 1, and the static-frame list applies as well. Where "
+              "a vehicle alongside holds many of the tracked corners, the motion is that of those that move.",
               "Footage that stops (lights, queues) gives snippets without parallax.",
               restore=(Flag("--no-motion-plan", command="prepare"),)),
     Deviation("Footage with cars that drive with the camera",
