@@ -119,16 +119,20 @@ OWN_FOOTAGE_VALID = ("abs_rel_unfilled", "abs_rel_filled", "const_abs_rel", "abs
 def own_footage_valid_markdown(df: pd.DataFrame) -> str:
     """Where depth can be learned, per footage scored with `eval-depth --valid-mask on --fill-movers on` (the rows
     with `OWN_FOOTAGE_VALID`): Abs Rel as predicted and with what moves filled (all pixels), on the valid pixels, each
-    beside the constant depth's; the shares of invalid and filled pixels. Empty where no row has them."""
+    beside the constant depth's (with each image's median scale, and where the rows have it, `abs_rel_valid_scaled`,
+    median-scaled on the valid pixels alone); the shares of invalid and filled pixels. Empty where no row has them."""
     if not set(OWN_FOOTAGE_VALID) <= set(df.columns): return ""
     d = df.dropna(subset=["abs_rel_valid"])
     if not len(d): return ""
     pct = lambda x: "" if pd.isna(x) else f"{100 * x:.1f}%"
+    scaled = "abs_rel_valid_scaled" in d.columns and d["abs_rel_valid_scaled"].notna().any()
+    opt = lambda r, k: "" if pd.isna(r.get(k)) else f"{r[k]:.3f}"
     rows = [[r["footage"], pct(r.get("pasted_share")), pct(1 - r["valid_share"]), pct(r["filled_share"]),
              f"{r['abs_rel_unfilled']:.3f}", f"{r['abs_rel_filled']:.3f}", f"{r['const_abs_rel']:.3f}",
-             f"{r['abs_rel_valid']:.3f}", f"{r['const_abs_rel_valid']:.3f}"] for _, r in d.iterrows()]
+             f"{r['abs_rel_valid']:.3f}", f"{r['const_abs_rel_valid']:.3f}"]
+            + ([opt(r, "abs_rel_valid_scaled"), opt(r, "const_abs_rel_valid_scaled")] if scaled else []) for _, r in d.iterrows()]
     cols = ["footage", "pasted", "invalid", "filled", "Abs Rel, as predicted", "filled", "constant", "valid pixels",
-            "constant there"]
+            "constant there"] + (["valid, scaled on them", "constant there"] if scaled else [])
     return "\n" + markdown_table(rows, columns=cols) + "\n"
 
 # %% ../../nbs/46_report.ipynb #5c437538
