@@ -42,7 +42,7 @@ the largest single process, `getrusage(RUSAGE_CHILDREN).ru_maxrss` of a wrapper)
 once) and its cost per unit of work:
   fabricate         the tree itself, per frame linked
   prepare           `prepare RAW --split eigen_zhou_train --eigen-gt` (`prepare.cli_prepare`, its functions timed:
-                    prepare:motion per frame, prepare:fivepoint per pair, prepare:footage per sequence, prepare:store
+                    prepare:motion per frame, prepare:fivepoint per pair, prepare:footage per pair measured, prepare:store
                     per frame, prepare:eigen_gt per test image), per pair
   index             the training and validation datasets as `train` builds them (`train.build_datasets`), per snippet
   loader            the training DataLoader alone (`train.make_loader`), per batch (a step's worth)
@@ -621,6 +621,36 @@ def _row(stage, fraction, units, unit, r, disk_bytes=0.0, work_s=None, startup_s
                 load_start=load0, load_end=_load(), commit=_commit(), note=note)
 
 
+FOOTAGE_UNIT = "pair measured"
+
+
+def footage_pairs(raw: Path) -> int:
+    """The pairs prepare's footage measurement measured over the tree's sequences (the `footage.pairs` of their motion
+    files): the work of its timed time, over every run of a prepare killed and run again (a rerun keeps the footage of
+    a sequence whose cache it reads back whole, so the timer's own count is the rerun's sequences only)."""
+    n = 0
+    for p in raw.rglob("motion_*.json"):
+        with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+            n += int((json.loads(p.read_text()).get("footage") or {}).get("pairs") or 0)
+    return n
+
+
+def recount_footage(rows: list, a) -> list:
+    """The prepare:footage rows counted in sequences (by the timer) counted again in `FOOTAGE_UNIT` (`footage_pairs` of
+    the fraction's tree), where the tree is at hand; its times as they were."""
+    out = []
+    for r in rows:
+        if r["stage"] == "prepare:footage" and r["unit"] == "sequence":
+            raw = tree_for(Path(a.out), float(r["fraction"])) / "raw"
+            n = footage_pairs(raw) if raw.is_dir() else 0
+            if n:
+                cpu = float(r["cpu_s"]) if r.get("cpu_s") not in ("", None) else float("nan")
+                r = dict(r, units=n, unit=FOOTAGE_UNIT, per_unit_s=round(float(r["work_s"] or r["wall_s"]) / n, 5),
+                         cpu_per_unit_s=round(cpu / n, 5) if math.isfinite(cpu) else "")
+        out.append(r)
+    return out
+
+
 def kill_census(raw: Path) -> dict:
     "What a killed prepare left: complete caches, and the chunk files of unfinished sequences with the pairs they hold."
     from epipolar_sfm.essential_cache import _read_chunk
@@ -799,7 +829,7 @@ def measure_fraction(a, fraction: float, save) -> None:
         g = lambda k: T.get(k, {})
         motion_s, frames = g("motion").get("s", 0.0), g("store").get("units", 0)
         parts = [("prepare:motion", frames, "frame", motion_s), ("prepare:fivepoint", pairs, "pair", g("build_cache").get("s", 0.0) - motion_s),
-                 ("prepare:footage", g("footage").get("units", 0), "sequence", g("footage").get("s", 0.0)),
+                 ("prepare:footage", footage_pairs(raw), FOOTAGE_UNIT, g("footage").get("s", 0.0)),
                  ("prepare:store", frames, "frame", g("store").get("s", 0.0))]
         n_gt = json.loads((tree / MANIFEST).read_text())["counts"]["test_files"]
         parts.append(("prepare:eigen_gt", n_gt, "test image", g("eigen_gt").get("s", 0.0)))
@@ -926,18 +956,25 @@ def _per_unit(rows: list, column: str) -> dict:
             if math.isfinite(v) and v > 0: by.setdefault(r["stage"], {})[float(r["fraction"])] = v
     return by
 
+def _split_startup(rows: list, stage: str) -> bool:
+    "Whether the rows of `stage` time their start-up apart from their work (index, loader, train)."
+    return any(r["stage"] == stage and r.get("startup_s") not in ("", None) for r in rows)
+
+
 def growth_flags(rows: list) -> list:
     """[(stage, smallest fraction, largest, ratio of cost per unit, basis)] over the stages measured at two or more
     fractions. The basis is CPU seconds per unit where both ends have them (the processes' own CPU time, which other
-    work on a shared machine does not inflate), else wall seconds per unit."""
+    work on a shared machine does not inflate), else wall seconds per unit; a stage that times its start-up apart
+    (index, loader, train) is judged on the wall seconds of its work per unit, since its CPU time holds the start-up
+    (the loader's holds the index it builds first, which the index stage measures)."""
     wall, cpu = _per_unit(rows, "per_unit_s"), _per_unit(rows, "cpu_per_unit_s")
     out = []
     for s, d in wall.items():
         if len(d) < 2 or s.endswith(":resume"): continue      # the resume row is an experiment, not a cost per unit
         lo, hi = min(d), max(d)
         c = cpu.get(s, {})
-        if lo in c and hi in c: out.append((s, lo, hi, c[hi] / c[lo], "cpu"))
-        else: out.append((s, lo, hi, d[hi] / d[lo], "wall"))
+        if lo in c and hi in c and not _split_startup(rows, s): out.append((s, lo, hi, c[hi] / c[lo], "cpu"))
+        else: out.append((s, lo, hi, d[hi] / d[lo], "work wall" if _split_startup(rows, s) else "wall"))
     return out
 
 
@@ -954,8 +991,9 @@ def plot(rows: list, path: Path, flags: list):
         if s.endswith(":resume"): continue
         mine = [r for r in rows if r["stage"] == s]
         ends = [min(mine, key=lambda r: num(r["fraction"])), max(mine, key=lambda r: num(r["fraction"]))]
-        col = "cpu_per_unit_s" if all(num(r.get("cpu_per_unit_s")) > 0 for r in ends) else "per_unit_s"   # as the flags judge:
-        # CPU seconds where both ends have them (the shares between without them are left out), else wall seconds
+        col = ("cpu_per_unit_s" if all(num(r.get("cpu_per_unit_s")) > 0 for r in ends) and not _split_startup(rows, s)
+               else "per_unit_s")     # as the flags judge: CPU seconds where both ends have them (the shares between
+        # without them are left out) and the stage does not time its start-up apart, else wall seconds (of its work)
         mine = sorted((num(r["fraction"]), num(r[col]), num(r["peak_rss_mb"])) for r in mine)
         pts = [(f, y, m) for f, y, m in mine if math.isfinite(y) and y > 0]
         if not pts: continue
@@ -997,8 +1035,8 @@ def measure(a) -> int:
 
     if not a.replot:
         for f in a.fraction: measure_fraction(a, f, save)
-    rows = read_rows(csv_path)
-    if rows: write_rows(csv_path, rows)      # in the columns of this version (CPU seconds of older rows from their notes)
+    rows = recount_footage(read_rows(csv_path), a)
+    if rows: write_rows(csv_path, rows)      # in the columns and units of this version (CPU seconds of older rows from their notes)
     flags = growth_flags(rows)
     for s, lo, hi, g, basis in flags:
         print(f"{'FLAG' if g > GROWTH_FLAG else 'ok  '} {s}: {basis} cost per unit x{g:.2f} from {tag(lo)} to {tag(hi)}")

@@ -1,7 +1,9 @@
 """bench/kitti_size.py: the full-size plan names every frame of the split lists; a tiny fabricated tree is what the
 readers read (`detect_layout`, `KittiRaw`, `KittiOdometry`), its frames are hard links to the pool's inodes, and its
 counts are those of the split lists; the growth flag; bench/gpu.sh without a GPU."""
+import json
 import os
+from types import SimpleNamespace
 import subprocess
 import sys
 from pathlib import Path
@@ -127,6 +129,32 @@ def test_growth_is_judged_on_cpu_time_where_both_ends_have_it(tmp_path):
                               note="part of prepare (16% of its wall time); 17.9 CPU s (0.0388 per frame)")])
     (r,) = ks.read_rows(path)
     assert (float(r["cpu_s"]), float(r["cpu_per_unit_s"])) == (17.9, 0.0388)
+
+
+def test_a_stage_with_its_start_up_apart_is_judged_on_its_work():
+    "The loader's CPU holds the index it builds first (x1.7 here); its batches' wall time per batch (x1.1) is the basis."
+    rows = [dict(stage="loader", fraction="0.01", per_unit_s="0.13", cpu_per_unit_s="0.39", startup_s="2.1"),
+            dict(stage="loader", fraction="1.0", per_unit_s="0.143", cpu_per_unit_s="0.67", startup_s="5.0")]
+    ((s, lo, hi, g, basis),) = ks.growth_flags(rows)
+    assert (s, lo, hi, basis) == ("loader", 0.01, 1.0, "work wall") and g == pytest.approx(1.1)
+
+
+def test_the_footage_is_counted_in_pairs_over_every_run(tmp_path):
+    "A resumed prepare's footage timer counts the rerun's sequences only; the row counts the pairs the tree's motion files hold."
+    raw = ks.tree_for(tmp_path / "tree", 0.05) / "raw"
+    for k, n in enumerate((48, 48, 30)):
+        d = raw / "2011_09_26" / f"drive_{k}"; d.mkdir(parents=True)
+        (d / "motion_image_02.json").write_text(json.dumps({"version": 2, "footage": {"pairs": n, "followers": 0.0}}))
+    (raw / "2011_09_26" / "drive_0" / "motion_image_03.json").write_text("{not json")   # unreadable: passed over
+    assert ks.footage_pairs(raw) == 126
+    rows = [dict(stage="prepare:footage", fraction="0.05", units="1", unit="sequence", wall_s="12.6", work_s="12.6",
+                 cpu_s="6.3", per_unit_s="12.6", cpu_per_unit_s="6.3"),
+            dict(stage="prepare:footage", fraction="0.2", units="2", unit="sequence", wall_s="4", work_s="4", cpu_s="",
+                 per_unit_s="2", cpu_per_unit_s="")]                          # its tree is not at hand: as it was
+    a = SimpleNamespace(out=str(tmp_path / "tree"))
+    new, kept = ks.recount_footage(rows, a)
+    assert (new["units"], new["unit"], new["per_unit_s"], new["cpu_per_unit_s"]) == (126, ks.FOOTAGE_UNIT, 0.1, 0.05)
+    assert kept == rows[1]
 
 
 def test_gpu_script_without_a_gpu_exits_0(tmp_path):
