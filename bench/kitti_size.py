@@ -558,11 +558,16 @@ def _json_line(lines) -> dict:
     return {}
 
 
+def prepared_paths(root: Path) -> list:
+    "What `prepare` wrote under `root`: caches, motion files, resized frames, gt_depths.npz."
+    out = list(root.rglob("essential_*")) + list(root.rglob("motion_*.json")) + list(root.rglob(".frames"))
+    return out + ([root / "gt_depths.npz"] if (root / "gt_depths.npz").exists() else [])
+
+
 def clean_prepared(root: Path):
-    "Remove what `prepare` wrote under `root` (caches, motion files, resized frames, gt_depths.npz): the next one starts cold."
-    for p in list(root.rglob("essential_*")) + list(root.rglob("motion_*.json")) + list(root.rglob(".frames")):
+    "Remove what `prepare` wrote under `root` (`prepared_paths`): the next one starts cold."
+    for p in prepared_paths(root):
         shutil.rmtree(p) if p.is_dir() else p.unlink()
-    with contextlib.suppress(FileNotFoundError): (root / "gt_depths.npz").unlink()
 
 
 def _begin(marker: Path, clean) -> bool:
@@ -637,9 +642,14 @@ def footage_pairs(raw: Path) -> int:
 
 def recount_footage(rows: list, a) -> list:
     """The prepare:footage rows counted in sequences (by the timer) counted again in `FOOTAGE_UNIT` (`footage_pairs` of
-    the fraction's tree), where the tree is at hand; its times as they were."""
+    the fraction's tree), and the disk of the prepare rows as all that prepare wrote there (`prepared_paths`: a resumed
+    prepare's rerun wrote only part of it), where the tree is at hand; the times as they were."""
     out = []
     for r in rows:
+        if r["stage"] == "prepare":
+            raw = tree_for(Path(a.out), float(r["fraction"])) / "raw"
+            paths = prepared_paths(raw) if raw.is_dir() else []
+            if paths: r = dict(r, disk_mb=round(disk_usage(*paths)["bytes"] / 2**20, 2))
         if r["stage"] == "prepare:footage" and r["unit"] == "sequence":
             raw = tree_for(Path(a.out), float(r["fraction"])) / "raw"
             n = footage_pairs(raw) if raw.is_dir() else 0
@@ -776,7 +786,6 @@ def measure_fraction(a, fraction: float, save) -> None:
         ledger = work / "prepare.ledger.json"          # every run of this prepare, killed ones too: the row sums them
         resumed = _begin(work / "prepare.incomplete",
                          lambda: (clean_prepared(raw), timers.unlink(missing_ok=True), ledger.unlink(missing_ok=True)))
-        before = disk_usage(raw)["bytes"]
         cmd = [sys.executable, "-c", _PREPARE, timers, raw, "--split", "eigen_zhou_train", "--eigen-gt", "--no-progress",
                "--size", H, W, *(["--workers", a.workers] if a.workers is not None else [])]
         l0 = _load()
@@ -792,7 +801,7 @@ def measure_fraction(a, fraction: float, save) -> None:
             r = run_stage(cmd, logs / "prepare.log", ledger=ledger)
         else:
             r = run_stage(cmd, logs / "prepare.log", ledger=ledger)
-        disk = disk_usage(raw)["bytes"] - before
+        disk = disk_usage(*prepared_paths(raw))["bytes"]     # all it wrote, by every run of a resumed prepare too
         if r["rc"]:                          # a failed or interrupted stage keeps the rows measured before
             failed("prepare", r); return
         T = json.loads(timers.read_text()) if timers.is_file() else {}
