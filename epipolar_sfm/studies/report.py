@@ -342,10 +342,12 @@ def _num(v) -> float:
 def kitti_size_cost(rows: pd.DataFrame) -> pd.DataFrame:
     """Per stage and share: the cost per unit and its basis, from the rows of `stages.csv`, as `bench/kitti_size.py`
     judges growth: CPU seconds where the stage's smallest and largest shares both have them (a share between without
-    them left blank), else wall seconds."""
+    them left blank) and the stage does not time its start-up apart, else wall seconds (of its work, for the index,
+    the loader and `train`, whose CPU time holds their start-up)."""
     r = rows.copy()
     r["cpu"], r["wall"], r["f"] = r["cpu_per_unit_s"].map(_num), r["per_unit_s"].map(_num), r["fraction"].map(_num)
-    on_cpu = {s: bool((g.sort_values("f").cpu.iloc[[0, -1]] > 0).all()) for s, g in r.groupby("stage")}
+    split = {s: bool((g["startup_s"].map(_num) >= 0).any()) if "startup_s" in g else False for s, g in r.groupby("stage")}
+    on_cpu = {s: bool((g.sort_values("f").cpu.iloc[[0, -1]] > 0).all()) and not split[s] for s, g in r.groupby("stage")}
     use = r.stage.map(on_cpu).astype(bool)
     r["cost"] = r["cpu"].where(use, r["wall"]).where(~use | (r["cpu"] > 0))
     r["basis"] = np.where(use, "CPU s", "s")
