@@ -640,7 +640,7 @@ def footage_pairs(raw: Path) -> int:
     return n
 
 
-def recount_footage(rows: list, a) -> list:
+def recount_prepare(rows: list, a) -> list:
     """The prepare:footage rows counted in sequences (by the timer) counted again in `FOOTAGE_UNIT` (`footage_pairs` of
     the fraction's tree), and the disk of the prepare rows as all that prepare wrote there (`prepared_paths`: a resumed
     prepare's rerun wrote only part of it), where the tree is at hand; the times as they were."""
@@ -1044,7 +1044,7 @@ def measure(a) -> int:
 
     if not a.replot:
         for f in a.fraction: measure_fraction(a, f, save)
-    rows = recount_footage(read_rows(csv_path), a)
+    rows = recount_prepare(read_rows(csv_path), a)
     if rows: write_rows(csv_path, rows)      # in the columns and units of this version (CPU seconds of older rows from their notes)
     flags = growth_flags(rows)
     for s, lo, hi, g, basis in flags:

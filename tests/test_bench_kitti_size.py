@@ -152,13 +152,13 @@ def test_the_footage_is_counted_in_pairs_over_every_run(tmp_path):
             dict(stage="prepare:footage", fraction="0.2", units="2", unit="sequence", wall_s="4", work_s="4", cpu_s="",
                  per_unit_s="2", cpu_per_unit_s="")]                          # its tree is not at hand: as it was
     a = SimpleNamespace(out=str(tmp_path / "tree"))
-    new, kept = ks.recount_footage(rows, a)
+    new, kept = ks.recount_prepare(rows, a)
     assert (new["units"], new["unit"], new["per_unit_s"], new["cpu_per_unit_s"]) == (126, ks.FOOTAGE_UNIT, 0.1, 0.05)
     assert kept == rows[1]
     # prepare's disk: all that prepare wrote in the tree (a resumed rerun's own writes are only part of it)
     (raw / "2011_09_26" / "drive_1" / "essential_image_02_832x256.npz").write_bytes(b"x" * 2**20)
     (raw / "2011_09_26" / "drive_1" / "0000000000.png").write_bytes(b"y" * 2**20)      # the tree's own frame: not counted
-    (p,) = ks.recount_footage([dict(stage="prepare", fraction="0.05", disk_mb="0.1")], a)
+    (p,) = ks.recount_prepare([dict(stage="prepare", fraction="0.05", disk_mb="0.1")], a)
     want = ks.disk_usage(*ks.prepared_paths(raw))["bytes"] / 2**20
     assert 1.0 <= want < 1.2 and p["disk_mb"] == round(want, 2)
 
