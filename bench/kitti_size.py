@@ -6,6 +6,7 @@ measured against the share of that work.
     python bench/kitti_size.py --out DIR --drives 1 --frames 20                      # a tiny one (the tests)
     nice -n 15 python bench/kitti_size.py --measure --fraction 0.01 [--stages ...]    # what each stage costs
     python bench/kitti_size.py --measure --fraction 0.05 --root $KITTI_RAW --odometry-root $KITTI_ODOM   # real KITTI
+    python bench/kitti_size.py --retime-footage      # prepare's footage measurement again, every share in one process
 
 The tree (`--out`):
   raw/DATE/DATE_drive_XXXX_sync/image_02/data/%010d.png and image_03/data/: every drive of the Eigen-Zhou train and
@@ -1071,6 +1072,86 @@ def measure(a) -> int:
     return 0
 
 
+RETIME_COLUMNS = ("fraction", "sequence", "frames", "pairs", "cpu_s", "wall_s", "cpu_per_pair_s", "wall_per_pair_s",
+                  "same_as_prepare")
+
+
+def retime_footage(a) -> int:
+    """`--retime-footage`: prepare's footage measurement (`prepare.footage_stats`, the same function on the same caches
+    and pairs) timed again on the prepared tree of every fraction at hand, in one process, the fractions taken in turn
+    sequence by sequence (the 1% tree's first, the 5% tree's first, ..., then the second of each), so that every
+    share is timed under the same load. prepare's own prepare:footage row sums the runs of a prepare that was killed and
+    run again, each under the load of its hour; this is the growth of the measurement's cost alone. Reads the trees,
+    writes nothing there: a tree whose motion files another MOTION_VERSION wrote is refused (the measurement would
+    measure the motion again and rewrite them), so run it with the package that prepared the trees (their rows' commit).
+    Writes results/kitti-size/footage_retime.csv (a row per sequence) and the `footage_retime` entry of meta.json."""
+    from epipolar_sfm.data import KittiRaw
+    from epipolar_sfm.essential_cache import load_essential_cache
+    from epipolar_sfm.motion_plan import MOTION_VERSION, motion_path
+    from epipolar_sfm.prepare import fivepoint_size, footage_stats
+    from epipolar_sfm.studies.provenance import machine_info
+    results = Path(a.results)
+    fractions = sorted({float(r["fraction"]) for r in read_rows(results / "stages.csv") if r["stage"] == "prepare:footage"}
+                       | set(a.fraction or []))
+    work, size = {}, tuple(a.size)
+    for f in fractions:
+        raw = tree_for(Path(a.out), f) / "raw"
+        if not raw.is_dir(): print(f"  {tag(f)}: no tree at {raw.parent}, passed over"); continue
+        seqs = []
+        for seq in KittiRaw(raw).sequences:
+            mp = motion_path(seq)
+            if not mp.is_file(): continue
+            d = json.loads(mp.read_text())
+            if not d.get("footage"): continue                      # not measured by prepare (no targets in the split)
+            if d.get("version") != MOTION_VERSION:
+                raise ValueError(f"{mp}: motion version {d.get('version')}, this package reads {MOTION_VERSION}: run "
+                                 "--retime-footage with the package that prepared the tree (the stages' commit)")
+            cache = seq.cache_path(fivepoint_size(seq.size, "auto", size))
+            if not cache.is_file(): raise ValueError(f"{cache}: the five-point cache prepare wrote is missing")
+            seqs.append((seq, cache, d["footage"]))
+        if seqs: work[f] = seqs
+    if not work: raise ValueError(f"--retime-footage: no prepared tree at {a.out} or its -<F>pct siblings")
+    load0, t0, rows = _load(), time.time(), []
+    for i in range(max(map(len, work.values()))):
+        for f, seqs in work.items():
+            if i >= len(seqs): continue
+            seq, cache, stored = seqs[i]
+            c = load_essential_cache(cache)
+            w0, c0 = time.perf_counter(), time.process_time()
+            fs = footage_stats(seq, c, size)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            same = fs["pairs"] == stored.get("pairs") and all(abs(fs[k] - stored.get(k, -1)) < 1e-4 for k in ("followers", "moving"))
+            n = max(fs["pairs"], 1)
+            rows.append(dict(fraction=f, sequence=seq.name, frames=len(seq), pairs=fs["pairs"], cpu_s=round(cpu, 3),
+                             wall_s=round(wall, 3), cpu_per_pair_s=round(cpu / n, 5), wall_per_pair_s=round(wall / n, 5),
+                             same_as_prepare=same))
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=RETIME_COLUMNS); wr.writeheader()
+    for r in sorted(rows, key=lambda r: (r["fraction"], r["sequence"])): wr.writerow(r)
+    atomic_write_text(results / "footage_retime.csv", buf.getvalue())
+    per = {f: sum(r["cpu_s"] for r in rows if r["fraction"] == f) / max(sum(r["pairs"] for r in rows if r["fraction"] == f), 1)
+           for f in work}
+    lo, hi = min(per), max(per)
+    for f in work:
+        n = [r for r in rows if r["fraction"] == f]
+        print(f"  {tag(f):>6}: {len(n):3d} sequences, {sum(r['pairs'] for r in n):5d} pairs, {per[f]:.4f} CPU s a pair, "
+              f"{sum(r['wall_s'] for r in n) / max(sum(r['pairs'] for r in n), 1):.4f} s a pair; as prepare measured: "
+              f"{sum(r['same_as_prepare'] for r in n)}/{len(n)}")
+    g = per[hi] / per[lo]
+    print(f"{'FLAG' if g > GROWTH_FLAG else 'ok  '} prepare:footage re-timed: cpu cost per pair x{g:.2f} from {tag(lo)} to {tag(hi)}")
+    m = machine_info()
+    entry = dict(command="python bench/kitti_size.py --retime-footage", commit=m["commit"], cpu=m["cpu"],
+                 date=time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(t0)), seconds=round(time.time() - t0, 1),
+                 load_start=load0, load_end=_load(), cpu_per_pair_s={tag(f): round(v, 5) for f, v in per.items()},
+                 growth=round(g, 3), smallest=lo, largest=hi, flagged=g > GROWTH_FLAG,
+                 sequences=len(rows), same_as_prepare=sum(r["same_as_prepare"] for r in rows))
+    try: meta = json.loads((results / "meta.json").read_text())
+    except (OSError, ValueError): meta = {}
+    atomic_write_text(results / "meta.json", json.dumps({**meta, "footage_retime": entry}, indent=1) + "\n")
+    print(f"wrote {results / 'footage_retime.csv'} and meta.json's footage_retime")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/kitti-size/tree", help="the tree (at a fraction below 1, --measure uses OUT-<F>pct)")
@@ -1083,6 +1164,9 @@ def main(argv=None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace a tree of another plan at --out")
     p.add_argument("--measure", action="store_true", help="run and measure the stages (see above)")
     p.add_argument("--replot", action="store_true", help="only the figure, the flags and meta.json again, from stages.csv")
+    p.add_argument("--retime-footage", action="store_true",
+                   help="time prepare's footage measurement again on every prepared tree at hand, the shares in turn in "
+                        "one process (see retime_footage)")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES, help="the stages to measure (default: all)")
     p.add_argument("--results", default="results/kitti-size")
     p.add_argument("--work", default="runs/kitti-size", help="the stages' outputs and logs (work-<F>pct/)")
@@ -1110,6 +1194,7 @@ def main(argv=None) -> int:
             p.error(f"--odometry-root: expected a KITTI odometry root holding sequences/, got {a.odometry_root}")
         for name in ("batch", "train_steps", "log_every", "loader_batches"):
             if getattr(a, name) < 1: p.error(f"--{name.replace('_', '-')}: expected an integer >= 1, got {getattr(a, name)}")
+        if a.retime_footage: return retime_footage(a)
         if a.replot: a.measure, a.fraction = True, a.fraction or []
         if a.measure:
             if a.drives is not None: p.error("--measure: measures fractions (--fraction), not --drives")

@@ -80,20 +80,24 @@ def frame_names(seq) -> list:
 
 def sequence_motion(seq, write: bool = True, progress: bool = False) -> np.ndarray:
     """`frame_motion` of `seq`, read from `motion_path(seq)` when it was measured for the same frames, else measured
-    (and written atomically if `write`; a folder that cannot be written only costs a warning)."""
-    p = motion_path(seq)
+    (and written atomically if `write`; a folder that cannot be written only costs a warning). What else the file
+    keeps is carried over when the motion is measured again: the plan the five-point cache was built for
+    (`store_plan`, a setting) always, the footage measurement (`prepare.store_footage`) where the frames are the same."""
+    p, names, old = motion_path(seq), frame_names(seq), {}
     if p.is_file():
         try:
             d = json.loads(p.read_text())
-            if d.get("version") == MOTION_VERSION and d.get("frames") == frame_names(seq):
+            if d.get("version") == MOTION_VERSION and d.get("frames") == names:
                 return np.array([np.nan if x is None else x for x in d["flow"]], dtype=np.float64)
+            if isinstance(d, dict): old = d                 # stale (another version or other frames): measured again
         except (OSError, ValueError, KeyError, TypeError):
-            pass                                            # unreadable or stale: measured again
+            pass                                            # unreadable: measured again
     flow = frame_motion(seq.frames, progress=progress, desc=f"motion {seq.name}")
     if write:
-        doc = dict(version=MOTION_VERSION, frames=frame_names(seq), image_size=list(seq.size),
+        doc = dict(version=MOTION_VERSION, frames=names, image_size=list(seq.size),
                    flow=[None if not np.isfinite(x) else round(float(x), 4) for x in flow],
                    about="median Lucas-Kanade flow between consecutive frames, pixels of the original frames")
+        doc.update({k: old[k] for k in ("plan", "footage") if k in old and (k == "plan" or old.get("frames") == names)})
         try:
             with writing(p): atomic_write_text(p, json.dumps(doc) + "\n")
         except OSError as e:

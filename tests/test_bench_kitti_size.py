@@ -167,3 +167,28 @@ def test_gpu_script_without_a_gpu_exits_0(tmp_path):
     env = {**os.environ, "PATH": f"{tmp_path}:/usr/bin:/bin", "CUDA_VISIBLE_DEVICES": ""}   # no nvidia-smi on PATH
     r = subprocess.run(["bash", str(ROOT / "bench" / "gpu.sh")], capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 0 and "no GPU" in r.stdout, (r.stdout, r.stderr)
+
+
+def test_the_footage_retimed_is_what_prepare_measured(tree, tmp_path):
+    "--retime-footage: prepare's footage measurement again on the tree prepare wrote, the same pairs and shares; a tree of another motion version refused."
+    from epipolar_sfm.motion_plan import MOTION_VERSION
+    from epipolar_sfm.prepare import cli_prepare
+    out, plan, man = tree
+    work = tmp_path / "tree"
+    import shutil
+    shutil.copytree(out, work, symlinks=True)                 # the module's tree stays unprepared for the other tests
+    assert cli_prepare([str(work / "raw"), "--size", "64", "208", "--no-progress", "--no-frame-store"]) == 0
+    results = tmp_path / "results"; results.mkdir()
+    a = SimpleNamespace(out=str(work), results=str(results), size=[64, 208], fraction=[1.0])
+    assert ks.retime_footage(a) == 0
+    rows = (results / "footage_retime.csv").read_text().splitlines()
+    motions = sorted((work / "raw").rglob("motion_*.json"))
+    assert len(rows) == 1 + len(motions) >= 3                # a row per measured sequence (both cameras)
+    rt = json.loads((results / "meta.json").read_text())["footage_retime"]
+    assert rt["same_as_prepare"] == rt["sequences"] == len(motions) and rt["growth"] == 1.0
+    assert all(v > 0 for v in rt["cpu_per_pair_s"].values())
+    d = json.loads(motions[0].read_text()); d["version"] = MOTION_VERSION - 1
+    motions[0].write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=f"{motions[0]}: motion version {MOTION_VERSION - 1}"):
+        ks.retime_footage(a)
+    assert json.loads(motions[0].read_text())["version"] == MOTION_VERSION - 1     # refused, not measured again

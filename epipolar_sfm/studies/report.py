@@ -8,8 +8,8 @@ __all__ = ['OWN_FOOTAGE_VALID', 'LORRY_RULES', 'P3', 'T2', 'LEFT_FRACTION', 'NOT
            'demo_markdown', 'own_footage_markdown', 'own_footage_valid_markdown', 'lorry_rules_markdown',
            'time_to_accuracy_markdown', 'diagnosis_markdown', 'paper_number', 'left_constant', 'training_beyond_paper',
            'claim_pairs_table', 'pair_caveat', 'claim_table', 'verdict_summary', 'claim_markdown', 'status_markdown',
-           'kitti_size_cost', 'kitti_size_extrapolation', 'kitti_size_markdown', 'kitti_size_findings', 'studies',
-           'provenance_table', 'provenance_markdown', 'figure']
+           'kitti_size_cost', 'kitti_size_extrapolation', 'kitti_size_markdown', 'kitti_size_retime',
+           'kitti_size_findings', 'studies', 'provenance_table', 'provenance_markdown', 'figure']
 
 # %% ../../nbs/46_report.ipynb #be63ca34
 import json
@@ -376,12 +376,14 @@ def kitti_size_markdown(folder) -> str:
     fr = sorted({_num(x) for x in r.fraction})
     head = ["stage", "unit", *[f"{100 * x:g}%" for x in fr], "growth", "peak RSS, MB (largest share)"]
     flags = {g["stage"]: g for g in meta.get("flags", [])}
+    rt = meta.get("footage_retime")
     out = []
     for s, g in r.groupby("stage", sort=False):
         if s.endswith(":resume"): continue
         by = dict(zip(g.fraction.map(_num), g.cost))
         fl = flags.get(s)
         grow = f"x{fl['growth']:.2f} ({fl['basis']})" + (" FLAGGED" if fl["flagged"] else "") if fl else ""
+        if s == "prepare:footage" and rt: grow += f"; x{rt['growth']:.2f} re-timed in one process"
         out.append([s, f"{g.basis.iloc[0]} per {g.unit.iloc[0]}", *[f"{by[x]:.4g}" if x in by and by[x] == by[x] else "" for x in fr], grow,
                     f"{_num(g.peak_rss_mb.iloc[-1]):.0f}"])
     e = kitti_size_extrapolation(rows)
@@ -398,7 +400,18 @@ def kitti_size_markdown(folder) -> str:
             f"{e['peak_rss_mb']:,.0f} MB. A GPU step was not measured here (no GPU was lent).")
     nm = meta.get("not_measured") or {}
     miss = ("\n\nNot measured: " + "; ".join(f"{k} ({v})" for k, v in nm.items()) + ".") if nm else ""
-    return line + "\n\n" + markdown_table(out, columns=head) + "\n\n" + full + kitti_size_findings(rows) + miss
+    return line + "\n\n" + markdown_table(out, columns=head) + "\n\n" + full + kitti_size_findings(rows) + kitti_size_retime(rt) + miss
+
+def kitti_size_retime(rt: dict | None) -> str:
+    """The paragraph on `prepare`'s footage measurement timed again (`bench/kitti_size.py --retime-footage`, meta.json's
+    `footage_retime`): every share's sequences in turn in one process; empty without it."""
+    if not rt: return ""
+    per = ", ".join(f"{k.replace('pct', '%')} {v:.4f}" for k, v in rt["cpu_per_pair_s"].items())
+    return (f"\n\n**`prepare`'s footage measurement timed again** (`{rt['command']}` at {rt['commit']}, {rt['date'][:10]}, "
+            f"{rt['seconds'] / 60:.0f} min, load {rt['load_start']} to {rt['load_end']}): `prepare.footage_stats` on the caches "
+            f"`prepare` wrote, {rt['sequences']} sequences ({rt['same_as_prepare']} measure what `prepare` stored), the shares' "
+            f"sequences in turn in one process: {per} CPU s a pair, x{rt['growth']:.2f} from the smallest share to the largest"
+            + (" (over 1.3x)." if rt["flagged"] else "."))
 
 def kitti_size_findings(rows: pd.DataFrame) -> str:
     """What the largest share measured says beyond the costs, as bullets: the interruption experiments (the
