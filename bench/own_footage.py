@@ -51,6 +51,8 @@ steps, minutes, and the scores of `eval-depth`:
                        (eval-depth's `valid_scaled`); const_abs_rel_valid_scaled
   valid_share          the share of the scored ground truth's pixels that are valid (eval-depth's)
   filled_share         the share of a frame's pixels that the fill changed, over the frames (eval-depth's)
+  frames_wide_cone     the frames whose road plane the fill found only in its wider cone (`ground_fill.FILL_CONE_DEG`);
+                       frames_without_plane: those it found none in, which keep their depth as predicted
 `follower_depth` and `lorry_depth` are of the prediction as predicted. The eval step needs `eval-depth`'s
 `--valid-mask` and `--fill-movers`: without them the bench stops, training nothing.
 Runs one footage at a time with 1 torch thread; a finished footage (its eval JSON with those columns) is not trained
@@ -378,7 +380,8 @@ FOOTAGE = {"kitti360-stop": make_kitti360_stop,
 
 EVAL_FLAGS = ["--valid-mask", "on", "--fill-movers", "on"]
 EVAL_COLUMNS = ["abs_rel_unfilled", "abs_rel_filled", "const_abs_rel", "abs_rel_valid", "const_abs_rel_valid",
-                "abs_rel_valid_scaled", "const_abs_rel_valid_scaled", "valid_share", "filled_share"]
+                "abs_rel_valid_scaled", "const_abs_rel_valid_scaled", "valid_share", "filled_share", "frames_wide_cone",
+                "frames_without_plane"]
 
 
 def eval_flags_missing() -> list:
@@ -396,7 +399,8 @@ def eval_command(run: Path, eval_args: list, out_dir: Path) -> list:
 def eval_columns(r: dict) -> dict:
     """The CSV's columns of an eval-depth result JSON `r` (of `eval_command`): Abs Rel over all pixels as predicted
     (`unfilled`) and filled (the top level's), the constant's, over the valid pixels (as predicted: the fill leaves
-    them; the constant's), the same on the valid pixels' own scale, the valid and the filled shares. A column whose part
+    them; the constant's), the same on the valid pixels' own scale, the valid and the filled shares, the frames filled
+    on a plane of the fill's wider cone and those without a plane. A column whose part
     `r` lacks is None."""
     sub, unf, fill = r.get("subsets") or {}, r.get("unfilled"), r.get("fill")
     valid = ((unf or {}).get("subsets") or {}).get("valid") or sub.get("valid")
@@ -409,7 +413,8 @@ def eval_columns(r: dict) -> dict:
                 abs_rel_valid_scaled=scaled["model"]["abs_rel"] if scaled else None,
                 const_abs_rel_valid_scaled=sub["valid_scaled"]["constant"]["abs_rel"] if "valid_scaled" in sub else None,
                 valid_share=r.get("valid_share"),
-                filled_share=(fill or {}).get("filled_share"))
+                filled_share=(fill or {}).get("filled_share"),
+                frames_wide_cone=(fill or {}).get("frames_wide_cone"), frames_without_plane=(fill or {}).get("frames_without_plane"))
 
 
 def footage_label(name: str, init=None) -> str:

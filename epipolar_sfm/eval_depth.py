@@ -24,7 +24,7 @@ from .depth_metrics import (METRIC_NAMES, METRICS, SCALINGS, DepthAccumulator, c
 from .depth_truth import ImprovedGT, VelodyneGT, eigen_test_items
 from .eval_cache import cached_eval
 from .geometry import resize_intrinsics
-from .ground_fill import MOVER_MODES, check_mover_modes, fill_movers
+from .ground_fill import FILL_CONE_DEG, MOVER_MODES, check_mover_modes, fill_movers
 from .inference import TrainedModel, load_checkpoint, predict_depth_tensor, predict_pose, source_indices
 from .kitti import read_frames, read_raw_calib
 from .metric import camera_height_scale, ground_axis, parse_ground_normal, run_camera_height, sequence_scale
@@ -307,6 +307,7 @@ class DepthEvalSettings:
             s["ground_normal"] = self.ground_normal if isinstance(self.ground_normal, str) else list(self.ground_normal)
         for k in ("valid_mask", "fill_movers"):
             if getattr(self, k) == "on": s[k] = "on"
+        if self.fill_movers == "on": s["fill_cone_deg"] = FILL_CONE_DEG      # the fill's wider cone (`ground_fill.fill_movers`)
         if self.valid_mask == "on": s["valid_subsets"] = ["valid", "invalid", "valid_scaled"]
         return s
 
@@ -647,7 +648,7 @@ def evaluate_depth(ckpt_or_model, data, *, device="auto", cache: bool = True, fo
     settings, each sequence's road normal `ground`, the sequences' median scales, the sequence-median variant's measures
     and scale error); with the valid mask also 'valid_share' and the subsets 'valid', 'invalid'; with the fill the
     filled prediction's measures, and 'unfilled' ({'model', 'subsets'} of the prediction as predicted, at `max_depth`)
-    and 'fill' (frames_filled, frames_without_plane, filled_share)."""
+    and 'fill' (frames_filled, frames_without_plane, frames_wide_cone, filled_share)."""
     st = DepthEvalSettings(data, **settings).check()
     model = load_model(ckpt_or_model, device)
     st.resolve_movers(model)
@@ -694,6 +695,7 @@ def movers_line(r: dict) -> str | None:
     f = r.get("fill")
     if f:
         out.append(f"movers filled with the road's depth in {f['frames_filled']} frames ({100 * f['filled_share']:.1f}% of their pixels"
+                   + (f"; {f['frames_wide_cone']} on a road plane of the wider cone" if f.get("frames_wide_cone") else "")
                    + (f"; {f['frames_without_plane']} frames without a road plane kept theirs" if f["frames_without_plane"] else "")
                    + f"), Abs Rel {r['model']['abs_rel']:.4f} filled, {r['unfilled']['model']['abs_rel']:.4f} as predicted")
     return "; ".join(out)
@@ -841,7 +843,8 @@ def _resize_mask(mask, shape) -> np.ndarray:
 class _Movers:
     """The valid mask and the fill of an evaluation (`valid_mask`, `fill_movers` 'on'): each item's learnable pixels
     (`moving.learnable_mask` against `DepthSource.neighbours`, K at the target's size) and, with the fill, its prediction
-    with the rest set to the road's depth (`ground_fill.fill_movers` in each sequence's cone of road normals)."""
+    with the rest set to the road's depth (`ground_fill.fill_movers` in each sequence's cone of road normals, else in
+    the fill's wider one)."""
     def __init__(self, st: DepthEvalSettings, source: DepthSource):
         self.st, self.source, self.calibs, self.grounds, self.fills = st, source, {}, {}, []
 
@@ -861,7 +864,7 @@ class _Movers:
         Kp = resize_intrinsics(np.asarray(self.source.K(item, self.calibs), dtype=np.float64), target.shape[:2], pred.shape)
         g = self.grounds[self.source.sequence(item)]
         r = fill_movers(pred, ~_resize_mask(valid, pred.shape), Kp, axis=g["axis"], max_tilt_deg=g["max_tilt_deg"], **self.st.fit_kw)
-        self.fills.append((float(r["filled"].mean()), r["plane"] is None))
+        self.fills.append((float(r["filled"].mean()), r["plane"] is None, bool(r["wide"])))
         return r["depth"]
 
     def __call__(self, item, images: list, pred) -> tuple:
@@ -872,8 +875,9 @@ class _Movers:
     def result(self, out: dict, unfilled: dict | None) -> dict:
         "`out`, with the fill: `unfilled` (the model and subsets of the result as predicted) and `fill`."
         if unfilled is None: return out
-        shares = [s for s, _ in self.fills]
+        shares = [s for s, _, _ in self.fills]
         out["unfilled"] = {"model": unfilled["model"], "subsets": unfilled["subsets"]}
-        out["fill"] = {"frames_filled": int(sum(s > 0 for s in shares)), "frames_without_plane": int(sum(n for _, n in self.fills)),
+        out["fill"] = {"frames_filled": int(sum(s > 0 for s in shares)), "frames_without_plane": int(sum(n for _, n, _ in self.fills)),
+                       "frames_wide_cone": int(sum(w for _, _, w in self.fills)),
                        "filled_share": float(np.mean(shares)) if shares else 0.0}
         return out

@@ -11,7 +11,7 @@ import numpy as np
 from .geometry import check_intrinsics
 
 # %% auto #0
-__all__ = ['MOVER_MODES', 'plane_depth', 'road_mask', 'ground_contact_fill', 'fill_movers', 'check_mover_modes']
+__all__ = ['FILL_CONE_DEG', 'MOVER_MODES', 'plane_depth', 'road_mask', 'ground_contact_fill', 'fill_movers', 'check_mover_modes']
 
 # %% ../nbs/24_ground_fill.ipynb #3d7b7a38
 def _plane(plane) -> tuple:
@@ -100,24 +100,36 @@ def ground_contact_fill(depth, invalid, K, plane, road=None, tol: float = 0.1) -
     return dict(depth=out.astype(dtype), filled=filled, regions=regions, n_regions=n_lab - 1)
 
 # %% ../nbs/24_ground_fill.ipynb #7ceeb1f8
-def fill_movers(depth, invalid, K, rows=(0.55, 1.0), tol: float = 0.1, **fit_kw) -> dict:
+FILL_CONE_DEG = 20.0   # where the given cone holds no road plane, the fill looks within this angle of its axis
+
+def fill_movers(depth, invalid, K, rows=(0.55, 1.0), tol: float = 0.1, wide_deg: float | None = FILL_CONE_DEG,
+                **fit_kw) -> dict:
     """`ground_contact_fill` of `depth` (H, W) on the road plane fitted to it: `metric.camera_height_scale(depth, K, 1,
     rows, valid=~invalid, **fit_kw)` (the plane in the depth's unit; `fit_kw` go to `metric.fit_ground_plane`: `axis`,
     `max_tilt_deg`, ...). `invalid`: bool (H, W), True where the depth cannot be learned (`~moving.learnable_mask`).
-    Returns `ground_contact_fill`'s dict with `plane` (dict(normal, height)) and `reason` (None); where no plane is
-    found, the depth unchanged (float32), nothing filled, `plane` None and `reason` the fit's error."""
+    Where that cone (`max_tilt_deg`, narrower than `wide_deg`) holds no plane, the fit again within `wide_deg` of the
+    same axis (None: not). Returns `ground_contact_fill`'s dict with `plane` (dict(normal, height)), `reason` (None)
+    and `wide` (True: the plane of the wider cone); where no plane is found, the depth unchanged (float32), nothing
+    filled, `plane` None, `wide` False and `reason` the fit's error in the given cone."""
     from epipolar_sfm.metric import camera_height_scale
     d = np.asarray(depth)
     inv = np.asarray(invalid)
     if inv.shape != d.shape: raise ValueError(f"invalid: expected a mask of the depth's shape {d.shape}, got {inv.shape}")
     inv = inv.astype(bool)
-    try: fit = camera_height_scale(d, K, 1.0, rows=rows, valid=~inv, **fit_kw)
-    except ValueError as e:
-        if "points:" not in str(e) and "depth:" not in str(e): raise
+    cones = [fit_kw]
+    if wide_deg is not None and float(fit_kw.get("max_tilt_deg", 20.0)) < float(wide_deg):
+        cones.append({**fit_kw, "max_tilt_deg": float(wide_deg)})
+    fit, reason = None, None
+    for kw in cones:
+        try: fit = camera_height_scale(d, K, 1.0, rows=rows, valid=~inv, **kw); break
+        except ValueError as e:
+            if "points:" not in str(e) and "depth:" not in str(e): raise
+            reason = reason or str(e)
+    if fit is None:
         return dict(depth=d.astype(np.float32), filled=np.zeros(d.shape, bool), regions=[], n_regions=None,
-                    plane=None, reason=str(e))
+                    plane=None, reason=reason, wide=False)
     plane = dict(normal=fit["normal"], height=fit["height"])
-    return dict(ground_contact_fill(d, inv, K, plane, tol=tol), plane=plane, reason=None)
+    return dict(ground_contact_fill(d, inv, K, plane, tol=tol), plane=plane, reason=None, wide=kw is not fit_kw)
 
 # %% ../nbs/24_ground_fill.ipynb #525d1ad7
 MOVER_MODES = ("auto", "on", "off")

@@ -378,7 +378,7 @@ def _sequence_valid(m: TrainedModel, frames: list, depths: list, K, progress: bo
 
 def _fill_sequence(frames: list, depths: list, valids: list, K, ground: dict) -> tuple:
     """`(depths, {name: dict(filled, reason, plane)})`: each frame's invalid pixels on its road plane
-    (`ground_fill.fill_movers`, the plane's normal in the cone `ground`); `filled` the share of the frame's pixels,
+    (`ground_fill.fill_movers`, the plane's normal in the cone `ground`, else in the fill's wider one: `wide`); `filled` the share of the frame's pixels,
     `plane` dict(normal, height) in the depth's unit; a frame without a road plane keeps its depth, `reason` says why."""
     hw, out, rec = frames[0][1].shape[:2], [], {}
     for (name, _), D, v in zip(frames, depths, valids):
@@ -386,7 +386,7 @@ def _fill_sequence(frames: list, depths: list, valids: list, K, ground: dict) ->
         r = fill_movers(D, ~v, Kd, axis=ground["axis"], max_tilt_deg=ground["max_tilt_deg"])
         p = r["plane"]
         out.append(r["depth"].astype(np.float32))
-        rec[name] = dict(filled=float(r["filled"].mean()), reason=r["reason"],
+        rec[name] = dict(filled=float(r["filled"].mean()), reason=r["reason"], wide=bool(r["wide"]),
                          plane=None if p is None else dict(normal=[float(x) for x in p["normal"]], height=float(p["height"])))
     return out, rec
 
