@@ -16,8 +16,8 @@ from .geometry import check_intrinsics, resize_intrinsics
 from .epipolar import essential_from_pose
 
 # %% auto #0
-__all__ = ['METHODS', 'to_gray_u8', 'resize_gray', 'scale_K', 'check_size', 'Features', 'detect_features', 'match_features',
-           'FivePointResult', 'essential_from_matches', 'estimate_essential']
+__all__ = ['METHODS', 'STAY_SHARE', 'to_gray_u8', 'resize_gray', 'scale_K', 'check_size', 'Features', 'detect_features',
+           'match_features', 'FivePointResult', 'vehicle_alongside', 'essential_from_matches', 'estimate_essential']
 
 # %% ../nbs/05_fivepoint.ipynb #f40c5335
 def to_gray_u8(img, name: str = "img") -> np.ndarray:
@@ -144,6 +144,17 @@ def _essential_np(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return essential_from_pose(T)[0].numpy()
 
 # %% ../nbs/05_fivepoint.ipynb #37afb685
+STAY_SHARE = 0.2   # a vehicle alongside: at least this share of the points keep their place, and as many move
+
+def vehicle_alongside(stay, share: float = STAY_SHARE, min_count: int = 0) -> bool:
+    """Whether points whose bool `stay` says they keep their place in the image look like a textured vehicle that
+    drives with the camera: at least a share `share` of them keep their place and as many move, each at least
+    `min_count`. Their zero flow is then not the scene's (*A vehicle alongside*): the five-point fit here, the
+    flow tests of `moving` and the motion plan of `motion_plan` each take the points that move."""
+    st = np.asarray(stay, dtype=bool).ravel()
+    k, n = int(st.sum()), st.size
+    return n > 0 and min(k, n - k) >= max(share * n, min_count)
+
 def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: float = 0.5,
                            prob: float = 0.999, max_iters: int = 1000, min_matches: int = 20,
                            min_inliers: int = 15, min_parallax: float = 0.5, stay_share: float = 0.2,
@@ -166,7 +177,7 @@ def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: f
     moves = np.linalg.norm(pts_s - pts_t, axis=1) >= min_parallax          # not the median flow: see above
     if moves.sum() < min_inliers:
         return _fail(f"no motion: {int(moves.sum())} of {n} matches move {min_parallax} px or more, {min_inliers} needed", n)
-    if min(moves.sum(), n - moves.sum()) >= stay_share * n:   # a vehicle alongside: fit to the matches that move
+    if vehicle_alongside(~moves, stay_share):               # a vehicle alongside: fit to the matches that move
         pts_t, pts_s = pts_t[moves], pts_s[moves]
     try:
         E, mask = cv2.findEssentialMat(pts_t, pts_s, K, method=METHODS[method], prob=prob,

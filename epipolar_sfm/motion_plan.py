@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from .core import atomic_write_text
+from .fivepoint import vehicle_alongside
 from .kitti import read_frame, writing
 
 # %% auto #0
@@ -27,10 +28,11 @@ MOTION_VERSION = 2
 
 def _scene_flow(xy: np.ndarray, mag: np.ndarray, shape, still: float = 0.5, cells: int = 8) -> float:
     """The median of the flows `mag` (pixels) of corners at `xy` `(N, 2)` in an image of `shape` (H, W): of all of
-    them, or of those that move (`mag` >= `still`) where a fifth at least keep their place, a fifth move, and more
-    than half of the image's cells with corners (square cells, `cells` across) move in the median."""
+    them, or of those that move (`mag` >= `still`) where a fifth at least keep their place and as many move
+    (`fivepoint.vehicle_alongside`), and more than half of the image's cells with corners (square cells, `cells`
+    across) move in the median."""
     stay = mag < still
-    if min(stay.mean(), 1 - stay.mean()) >= 0.2:
+    if vehicle_alongside(stay):
         c = shape[1] / cells
         cell = (xy[:, 1] // c).astype(int) * (cells + 1) + (xy[:, 0] // c).astype(int)
         _, inv = np.unique(cell, return_inverse=True)

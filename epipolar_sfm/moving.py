@@ -8,6 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .fivepoint import vehicle_alongside
 from .geometry import check_intrinsics
 
 # %% auto #0
@@ -81,8 +82,8 @@ def classify_flow(flow: np.ndarray, K, E, R, t, reliable=None, tex=None, tau_s: 
     would move more than `3 tau_p`) and `moving` (either, where `reliable`); `rho_ref`; `static_reach`, the least
     displacement of such a static point; and the arrays of `flow_geometry`. `tex` (default all): the pixels the
     percentiles are taken over. Where at least `ref_percentile`% of them keep their place (flow below `tau_p`: a
-    vehicle alongside that fills much of the frame), the percentiles are those of the pixels that move, where
-    they are a fifth at least (`ref_source` "moving", else "all")."""
+    vehicle alongside that fills much of the frame) and as many move, 50 at least (`fivepoint.vehicle_alongside`),
+    the percentiles are those of the pixels that move (`ref_source` "moving", else "all")."""
     g = flow_geometry(flow, K, E, R, t)
     H, W = flow.shape[:2]
     reliable = np.ones((H, W), bool) if reliable is None else reliable
@@ -90,7 +91,7 @@ def classify_flow(flow: np.ndarray, K, E, R, t, reliable=None, tex=None, tau_s: 
     off = (g["sampson"] > tau_s) | ((g["rho"] < 0) & (g["parallax"] > tau_p))
     sel = tex & reliable & ~off
     stay, ref_source = sel & (np.hypot(flow[..., 0], flow[..., 1]) < tau_p), "all"
-    if sel.sum() and stay.sum() >= ref_percentile / 100 * sel.sum() and (sel & ~stay).sum() >= max(0.2 * sel.sum(), 50):
+    if vehicle_alongside(stay[sel], ref_percentile / 100, min_count=50):
         sel, ref_source = sel & ~stay, "moving"          # the far end of the static scene, not the cluster that stays
     rho_ref, rho_hi = (np.percentile(g["rho"][sel], [ref_percentile, 99.0]) if sel.sum() >= 50 else (0.0, 0.0))
     rho_ref, rho_hi = max(float(rho_ref), 0.0), max(float(rho_hi), 0.0)
@@ -123,7 +124,7 @@ def moving_mask(img_t: np.ndarray, img_s: np.ndarray, K, E=None, R=None, t=None,
     mag = np.linalg.norm(f, axis=-1)
     sel = tex & reliable
     stay = sel & (mag < tau_p)
-    if sel.sum() and min(stay.sum(), (sel & ~stay).sum()) >= max(0.2 * sel.sum(), 50):
+    if vehicle_alongside(stay[sel], min_count=50):
         sel = sel & ~stay                  # a vehicle alongside that fills much of the frame: the scene's flow is the rest's
     bg = float(np.median(mag[sel])) if sel.any() else 0.0
     still = (mag < tau_p) & reliable & (bg > 3 * tau_p)
