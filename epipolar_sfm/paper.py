@@ -357,7 +357,8 @@ DEVIATIONS += [
               "Where `prepare` measured followers or moving pixels in the run's footage (`moving.movers_measured` of "
               "the run's `footage.json`), `predict` and `eval-depth` mark the pixels whose depth the loss cannot learn "
               "(`moving.learnable_mask`) and give each connected region of them the depth of the road plane where it "
-              "touches the road (`ground_fill.fill_movers`); `eval-depth` reports the valid pixels' scores beside.",
+              "touches the road (`ground_fill.fill_movers`: the plane within a degree of the direction of travel, else "
+              "within 20 degrees of it); `eval-depth` reports the valid pixels' scores beside.",
               "The paper's loss gives a follower no right gradient (it satisfies the epipolar constraint and the "
               "photometric loss prefers infinity); an upright object on the road is as far as the road where it "
               "stands (24_ground_fill). On the paper's KITTI runs nothing is measured and nothing changes.",

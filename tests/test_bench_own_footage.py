@@ -150,21 +150,22 @@ def fabricated_eval(filled=0.3, unfilled=0.5, valid=0.25):
             "unfilled": {"model": m(unfilled), "subsets": {"valid": {"model": m(valid), "constant": m(0.52)},
                                                            "valid_scaled": {"model": m(valid - 0.02), "constant": m(0.5)},
                                                            "invalid": {"model": m(0.9), "constant": m(0.6)}}},
-            "fill": {"frames_filled": 14, "frames_without_plane": 1, "filled_share": 0.28}}
+            "fill": {"frames_filled": 14, "frames_without_plane": 1, "frames_wide_cone": 2, "filled_share": 0.28}}
 
 
 def test_the_columns_of_a_filled_and_masked_eval():
     c = of.eval_columns(fabricated_eval())
     assert c == dict(abs_rel_unfilled=0.5, abs_rel_filled=0.3, const_abs_rel=0.55, abs_rel_valid=0.25,
                      const_abs_rel_valid=0.52, abs_rel_valid_scaled=0.23, const_abs_rel_valid_scaled=0.5, valid_share=0.7,
-                     filled_share=0.28)
+                     filled_share=0.28, frames_wide_cone=2, frames_without_plane=1)
     assert set(c) == set(of.EVAL_COLUMNS)
     plain = fabricated_eval()
     for k in ("unfilled", "fill", "valid_share"): del plain[k]
     del plain["subsets"]["valid"], plain["subsets"]["valid_scaled"]
     assert of.eval_columns(plain) == dict(abs_rel_unfilled=0.3, abs_rel_filled=None, const_abs_rel=0.55,
                                           abs_rel_valid=None, const_abs_rel_valid=None, abs_rel_valid_scaled=None,
-                                          const_abs_rel_valid_scaled=None, valid_share=None, filled_share=None)
+                                          const_abs_rel_valid_scaled=None, valid_share=None, filled_share=None,
+                                          frames_wide_cone=None, frames_without_plane=None)
 
 
 @pytest.fixture

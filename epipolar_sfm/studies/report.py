@@ -147,9 +147,9 @@ def lorry_rules_markdown(folder) -> str:
     d = pd.read_csv(f)
     rows = [[r["rules"], r["trained_at"], r["pairs_with_E"], r["strides"], f"{r['abs_rel_unfilled']:.3f}",
              f"{r['abs_rel_filled']:.3f}", f"{r['abs_rel_valid']:.3f}", f"{r['abs_rel_valid_scaled']:.3f}",
-             str(r["frames_without_plane"])] for _, r in d.iterrows()]
+             str(r["frames_without_plane"]), str(r["frames_wide_cone"]) if "frames_wide_cone" in d else ""] for _, r in d.iterrows()]
     cols = ["rules for a vehicle alongside", "trained at", "pairs with E", "strides", "Abs Rel, as predicted", "filled",
-            "valid pixels", "valid, scaled on them", "frames without a road plane"]
+            "valid pixels", "valid, scaled on them", "frames without a road plane", "on the fill's wider cone"]
     c = d.iloc[0]
     return (markdown_table(rows, columns=cols) + f"\n\nThe constant: {c['const_abs_rel']:.3f} on all pixels, "
             f"{c['const_abs_rel_valid']:.3f} on the valid ones, {c['const_abs_rel_valid_scaled']:.3f} scaled on them.\n")
