@@ -72,6 +72,7 @@ def frame_motion(frames, width: int = 512, progress: bool = False, desc: str = "
         prev = g
     return out
 
+# %% ../nbs/12_motion_plan.ipynb #b1a75148
 def motion_path(seq) -> Path:
     "Where the consecutive-frame flow of `seq` is kept: beside its five-point caches."
     return seq.root / f"motion_{seq.camera}.json"

@@ -367,6 +367,7 @@ def kitti_size_extrapolation(rows: pd.DataFrame, cores=(2, 16, 64)) -> dict:
                 hours={n: (serial + pool / n) / 3600 for n in cores}, disk_gb=_num(at.loc["prepare", "disk_mb"]) / f / 1024,
                 peak_rss_mb=_num(at.loc["prepare", "peak_rss_mb"]))
 
+# %% ../../nbs/46_report.ipynb #d54a4ead
 def kitti_size_markdown(folder) -> str:
     "The KITTI-size study (`results/kitti-size`): cost per unit per stage and share, then `prepare` at full size."
     folder = Path(folder)
