@@ -6,10 +6,11 @@ against the sequence's ground-truth poses, beside the five-point baseline (`prep
 The frames have no depth ground truth; the depth side of the same question is `bench/own_footage.py`'s +prior rows.
 
     python bench/prior_odometry.py --init runs/own-footage/kitti360-stop/run [--out runs/prior-odometry] \\
-        [--results results/prior-odometry] [--steps 1500]
+        [--results results/prior-odometry] [--steps 1500] [--seeds 0 1]
 
 Writes results.csv and meta.json (date, commit, CPU, minutes) to --out and --results; one row per start (`scratch`,
-`prior`): steps, minutes of training, and of `eval-pose` on 06 (3-frame snippets): `ate` (the SfMLearner protocol,
+`prior`) and seed (`train --seed`: the data order, the augmentation and the initial weights of the layers the prior
+does not set): steps, minutes of training, and of `eval-pose` on 06 (3-frame snippets): `ate` (the SfMLearner protocol,
 m, each snippet scaled to the ground truth), `re` (rotation error, rad), `atde` (translation direction, rad), the
 five-point baseline's `fivepoint_atde` and the network's on the same pairs (`model_atde_fivepoint_pairs`), `t_err`
 (KITTI's drift, %, over the lengths that fit: 51 frames hold few) and `n_snippets`. A start trained before (its
@@ -35,7 +36,7 @@ from epipolar_sfm.core import atomic_path, fixture   # noqa: E402
 import own_footage as of                              # noqa: E402
 
 SEQ = "06"
-COLUMNS = ["start", "init", "steps", "minutes", "ate", "re", "atde", "fivepoint_atde", "model_atde_fivepoint_pairs",
+COLUMNS = ["start", "seed", "init", "steps", "minutes", "ate", "re", "atde", "fivepoint_atde", "model_atde_fivepoint_pairs",
            "t_err", "n_snippets"]
 
 
@@ -80,21 +81,24 @@ def pose_row(r: dict) -> dict:
                 n_snippets=s["n_snippets"])
 
 
-def run_start(name: str, out: Path, frames: Path, K, odo: Path, steps: int, recipe: dict, init: Path | None) -> dict:
-    "Train the recipe for start `name` (from `init` where given) and score it with eval-pose; its row (cached in eval.json)."
-    d = out / name
+def run_start(name: str, out: Path, frames: Path, K, odo: Path, steps: int, recipe: dict, init: Path | None,
+              seed: int = 0) -> dict:
+    """Train the recipe for start `name` (from `init` where given) with `seed` and score it with eval-pose; its row
+    (cached in OUT/<name>[-seed<seed>]/eval.json)."""
+    d = out / (name if seed == 0 else f"{name}-seed{seed}")
     d.mkdir(parents=True, exist_ok=True)
     res_json, run = d / "eval.json", d / "run"
-    if res_json.is_file(): return json.loads(res_json.read_text())
+    if res_json.is_file(): return {"seed": seed, **json.loads(res_json.read_text())}
     with open(d / "log.txt", "a") as log:
         t0 = time.time()
-        for args in of.recipe_commands(recipe, frames, K, run, steps, init): of._cli(args, log)
+        for args in of.recipe_commands(recipe, frames, K, run, steps, init):
+            of._cli(args + (["--seed", str(seed)] if args[0] == "train" else []), log)
         minutes = round((time.time() - t0) / 60, 2)
         of._cli(["eval-pose", str(run), "--data", str(odo), "--sequences", SEQ, "--out-dir", str(d / "eval"),
                  "--no-progress", "--force"], log)
     ev = sorted((d / "eval").glob("pose_*.json"), key=lambda p: p.stat().st_mtime)[-1]
     cfg = json.loads((run / "config.json").read_text())
-    row = dict(start=name, init=of._shown(init), steps=cfg["steps"], minutes=minutes, **pose_row(json.loads(ev.read_text())))
+    row = dict(start=name, seed=cfg.get("seed", seed), init=of._shown(init), steps=cfg["steps"], minutes=minutes, **pose_row(json.loads(ev.read_text())))
     with atomic_path(res_json, suffix=".json") as tmp: Path(tmp).write_text(json.dumps(row, indent=1) + "\n")
     return row
 
@@ -103,6 +107,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--init", required=True, metavar="RUN", help="the prior: a run folder or checkpoint (width 0.25, 64x208)")
     ap.add_argument("--steps", type=int, default=1500, help="training steps (the README's CPU budget)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="train seeds (default: 0)")
     ap.add_argument("--source", default=None, help="a KITTI odometry root holding sequence 06 (default: the fixture)")
     ap.add_argument("--out", default="runs/prior-odometry")
     ap.add_argument("--results", default=None, help="also write results.csv and meta.json here (e.g. results/prior-odometry)")
@@ -120,7 +125,8 @@ def main(argv=None) -> int:
             if not list((odo / "sequences" / SEQ).glob("essential_*full*.npz")):
                 of._cli(["prepare", str(odo), "--cache-at-full-resolution", "--no-progress"], log)
         recipe = of.readme_recipe()
-        rows = [run_start(n, out, frames, K, odo, a.steps, recipe, i) for n, i in (("scratch", None), ("prior", init))]
+        rows = [run_start(n, out, frames, K, odo, a.steps, recipe, i, seed) for seed in a.seeds
+                for n, i in (("scratch", None), ("prior", init))]
     except (FileNotFoundError, RuntimeError, ValueError) as e:
         print(f"prior_odometry: {e}", file=sys.stderr)
         return 2
@@ -130,9 +136,11 @@ def main(argv=None) -> int:
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
         with atomic_path(f / "results.csv", suffix=".csv") as tmp: df.to_csv(tmp, index=False)
-    cmd = f"python bench/prior_odometry.py --init {a.init} --out {a.out}" + (f" --results {a.results}" if a.results else "")
+    cmd = (f"python bench/prior_odometry.py --init {a.init} --out {a.out}" + (f" --results {a.results}" if a.results else "")
+           + (" --seeds " + " ".join(map(str, a.seeds)) if a.seeds != [0] else ""))
     write_meta(folders, dict(kind="prior-odometry", preset=dict(size=[64, 208], steps=a.steps, width=0.25, lr=1e-3,
-                                                               threads=1, parallel=1, init=a.init, sequence=SEQ)), cmd,
+                                                               threads=1, parallel=1, init=a.init, sequence=SEQ,
+                                                               seeds=a.seeds)), cmd,
                time.time() - t0, shlex.join([Path(sys.argv[0]).as_posix(), *(argv or sys.argv[1:])]),
                SimpleNamespace(threads=1, parallel=1))
     return 0
