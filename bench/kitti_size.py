@@ -988,8 +988,9 @@ def growth_flags(rows: list) -> list:
     return out
 
 
-def plot(rows: list, path: Path, flags: list):
-    "cost.png: seconds per unit of work (left) and peak RSS (right) of each stage against the fraction (log x)."
+def plot(rows: list, path: Path, flags: list, retime: dict | None = None):
+    """cost.png: seconds per unit of work (left) and peak RSS (right) of each stage against the fraction (log x); with
+    `retime` (meta.json's `footage_retime`) the footage measurement timed again in one process beside its row."""
     import matplotlib; matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     flagged = {s: g for s, _, _, g, _ in flags if g > GROWTH_FLAG}
@@ -1013,6 +1014,10 @@ def plot(rows: list, path: Path, flags: list):
                   lw=2.5 if s in flagged else 1.2)
         ax.plot(x, [y for _, y, _ in pts], label=f"{s} ({unit})" + (f": x{flagged[s]:.2f}, GROWS" if s in flagged else ""), **kw)
         if ":" not in s: bx.plot(x, [m for _, _, m in pts], label=s, **kw)
+    if retime:
+        pts = sorted((float(k.replace("pct", "")), float(v)) for k, v in retime["cpu_per_pair_s"].items())
+        ax.plot([x for x, _ in pts], [y for _, y in pts], color="black", marker="v", ls=":", lw=1.5,
+                label=f"prepare:footage re-timed, the shares in one process (CPU s per pair): x{retime['growth']:.2f}")
     fr = sorted({100 * num(r["fraction"]) for r in rows} | {1, 5, 20, 100})
     for a_ in (ax, bx):
         a_.set_xscale("log"); a_.set_yscale("log"); a_.set_xlim(0.6, 160)
@@ -1050,7 +1055,12 @@ def measure(a) -> int:
     flags = growth_flags(rows)
     for s, lo, hi, g, basis in flags:
         print(f"{'FLAG' if g > GROWTH_FLAG else 'ok  '} {s}: {basis} cost per unit x{g:.2f} from {tag(lo)} to {tag(hi)}")
-    if rows: plot(rows, results / "cost.png", flags)
+    rt = None
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        rt = json.loads((results / "meta.json").read_text()).get("footage_retime")
+        if rt: print(f"{'FLAG' if rt['flagged'] else 'ok  '} prepare:footage re-timed in one process (--retime-footage, "
+                     f"{rt['date'][:10]}): cpu cost per pair x{rt['growth']:.2f}")
+    if rows: plot(rows, results / "cost.png", flags, rt)
     argv = " ".join(["bench/kitti_size.py", *sys.argv[1:]])
     base = dict(kind="kitti-size", fractions=sorted({float(r["fraction"]) for r in rows}),
                 settings=dict(size=list(a.size), width=a.width, batch=a.batch, train_steps=a.train_steps,

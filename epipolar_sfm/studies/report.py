@@ -6,10 +6,11 @@
 __all__ = ['OWN_FOOTAGE_VALID', 'LORRY_RULES', 'P3', 'T2', 'LEFT_FRACTION', 'NOT_MEASURABLE', 'KITTI_SERIAL', 'KITTI_POOL',
            'results_root', 'read_study', 'study_minutes', 'study_setting', 'study_markdown', 'curves_markdown',
            'demo_markdown', 'own_footage_markdown', 'own_footage_valid_markdown', 'lorry_rules_markdown',
-           'time_to_accuracy_markdown', 'diagnosis_markdown', 'paper_number', 'left_constant', 'training_beyond_paper',
-           'claim_pairs_table', 'pair_caveat', 'claim_table', 'verdict_summary', 'claim_markdown', 'status_markdown',
-           'kitti_size_cost', 'kitti_size_extrapolation', 'kitti_size_markdown', 'kitti_size_retime',
-           'kitti_size_findings', 'studies', 'provenance_table', 'provenance_markdown', 'figure']
+           'prior_odometry_markdown', 'time_to_accuracy_markdown', 'diagnosis_markdown', 'paper_number',
+           'left_constant', 'training_beyond_paper', 'claim_pairs_table', 'pair_caveat', 'claim_table',
+           'verdict_summary', 'claim_markdown', 'status_markdown', 'kitti_size_cost', 'kitti_size_extrapolation',
+           'kitti_size_markdown', 'kitti_size_retime', 'kitti_size_findings', 'studies', 'provenance_table',
+           'provenance_markdown', 'figure']
 
 # %% ../../nbs/46_report.ipynb #be63ca34
 import json
@@ -153,6 +154,27 @@ def lorry_rules_markdown(folder) -> str:
     c = d.iloc[0]
     return (markdown_table(rows, columns=cols) + f"\n\nThe constant: {c['const_abs_rel']:.3f} on all pixels, "
             f"{c['const_abs_rel_valid']:.3f} on the valid ones, {c['const_abs_rel_valid_scaled']:.3f} scaled on them.\n")
+
+# %% ../../nbs/46_report.ipynb #3455ea40
+def prior_odometry_markdown(folder) -> str:
+    """`bench/prior_odometry.py`'s rows (`results.csv` in `folder`: the own-frames recipe on the 51 frames of KITTI
+    odometry 06, from scratch and from a prior run, scored by `eval-pose`) as a table under the line that says how it
+    was measured (`meta.json`); empty where the file is absent."""
+    folder = Path(folder)
+    if not (folder / "results.csv").is_file(): return ""
+    d = pd.read_csv(folder / "results.csv")
+    meta = json.loads((folder / "meta.json").read_text()) if (folder / "meta.json").is_file() else {}
+    num = lambda v: "" if pd.isna(v) else f"{float(v):.4f}"
+    rows = [[r["start"], "" if pd.isna(r["init"]) else f"`{r['init']}`", str(r["steps"]), f"{float(r['minutes']):.1f}",
+             num(r["ate"]), num(r["re"]), num(r["atde"]), num(r["model_atde_fivepoint_pairs"]), num(r["fivepoint_atde"]),
+             str(r["n_snippets"])] for _, r in d.iterrows()]
+    cols = ["start", "init", "steps", "minutes", "ATE (m)", "rotation error (rad)", "ATDE (rad)",
+            "ATDE on the five-point's pairs", "five-point ATDE (rad)", "snippets"]
+    inv = meta.get("invocations", [])
+    line = (f"Measured: `{meta.get('command', 'python bench/prior_odometry.py')}` at "
+            f"{', '.join(sorted({i.get('commit') or '?' for i in inv})) or '?'} on "
+            f"{', '.join(sorted({i.get('cpu') or '?' for i in inv})) or '?'}, {meta.get('minutes', 0):.0f} min.")
+    return line + "\n\n" + markdown_table(rows, columns=cols) + "\n"
 
 # %% ../../nbs/46_report.ipynb #5c437538
 def time_to_accuracy_markdown(folder) -> str:
@@ -389,7 +411,9 @@ def kitti_size_markdown(folder) -> str:
                     f"{_num(g.peak_rss_mb.iloc[-1]):.0f}"])
     e = kitti_size_extrapolation(rows)
     inv = meta.get("invocations", [])
-    line = (f"Measured by `{meta.get('command', 'bench/kitti_size.py --measure')}` at {', '.join(sorted({i.get('commit', '?') for i in inv}))} "
+    commits = sorted({str(c) for c in rows["commit"].dropna()}) if "commit" in rows else []
+    line = (f"Measured by `{meta.get('command', 'bench/kitti_size.py --measure')}`; its rows at "
+            f"{', '.join(commits) or ', '.join(sorted({i.get('commit', '?') for i in inv}))} "
             f"on {', '.join(sorted({i.get('cpu') or '?' for i in inv}))} ({meta.get('minutes', 0):.0f} min). "
             + (meta.get("machine_load", "") + ". " if meta.get("machine_load") else ""))
     how = (f"measured at 100%: {e['wall_h']:.2f} h of wall time on this machine" if e["fraction"] == 1 else
