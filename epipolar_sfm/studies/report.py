@@ -155,7 +155,7 @@ def lorry_rules_markdown(folder) -> str:
     return (markdown_table(rows, columns=cols) + f"\n\nThe constant: {c['const_abs_rel']:.3f} on all pixels, "
             f"{c['const_abs_rel_valid']:.3f} on the valid ones, {c['const_abs_rel_valid_scaled']:.3f} scaled on them.\n")
 
-# %% ../../nbs/46_report.ipynb #3455ea40
+# %% ../../nbs/46_report.ipynb #29b7c1ad
 def prior_odometry_markdown(folder) -> str:
     """`bench/prior_odometry.py`'s rows (`results.csv` in `folder`: the own-frames recipe on the 51 frames of KITTI
     odometry 06, from scratch and from a prior run, scored by `eval-pose`) as a table under the line that says how it
@@ -164,12 +164,12 @@ def prior_odometry_markdown(folder) -> str:
     if not (folder / "results.csv").is_file(): return ""
     d = pd.read_csv(folder / "results.csv")
     meta = json.loads((folder / "meta.json").read_text()) if (folder / "meta.json").is_file() else {}
-    num = lambda v: "" if pd.isna(v) else f"{float(v):.4f}"
-    rows = [[r["start"], "" if pd.isna(r["init"]) else f"`{r['init']}`", str(r["steps"]), f"{float(r['minutes']):.1f}",
-             num(r["ate"]), num(r["re"]), num(r["atde"]), num(r["model_atde_fivepoint_pairs"]), num(r["fivepoint_atde"]),
+    num = lambda v: "" if pd.isna(v) else f"{float(v):.3g}"
+    rows = [[r["start"], str(r.get("seed", 0)), "" if pd.isna(r["init"]) else f"`{r['init']}`", str(r["steps"]),
+             f"{float(r['minutes']):.1f}", num(r["ate"]), num(r["re"]), num(r["atde"]), num(r["fivepoint_atde"]),
              str(r["n_snippets"])] for _, r in d.iterrows()]
-    cols = ["start", "init", "steps", "minutes", "ATE (m)", "rotation error (rad)", "ATDE (rad)",
-            "ATDE on the five-point's pairs", "five-point ATDE (rad)", "snippets"]
+    cols = ["start", "seed", "init", "steps", "minutes", "ATE (m)", "rotation error (rad)", "ATDE (rad)",
+            "five-point ATDE (rad)", "snippets"]
     inv = meta.get("invocations", [])
     line = (f"Measured: `{meta.get('command', 'python bench/prior_odometry.py')}` at "
             f"{', '.join(sorted({i.get('commit') or '?' for i in inv})) or '?'} on "
