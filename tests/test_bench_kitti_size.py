@@ -169,6 +169,7 @@ def test_gpu_script_without_a_gpu_exits_0(tmp_path):
     assert r.returncode == 0 and "no GPU" in r.stdout, (r.stdout, r.stderr)
 
 
+@pytest.mark.slow                                           # a prepare of the tiny tree: 15 s on 2 cores
 def test_the_footage_retimed_is_what_prepare_measured(tree, tmp_path):
     "--retime-footage: prepare's footage measurement again on the tree prepare wrote, the same pairs and shares; a tree of another motion version refused."
     from epipolar_sfm.motion_plan import MOTION_VERSION
