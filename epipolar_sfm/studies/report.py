@@ -69,11 +69,11 @@ def curves_markdown(study) -> str:
     s = read_study(study) if not isinstance(study, dict) else study
     if s["curves"] is None or not len(s["curves"]): return ""
     f = flattened_entries(s["curves"])
-    lines = ["| entry | runs | last step | mean validation Abs Rel | change over the last fifth |", "|---|---|---|---|---|"]
-    for _, r in f.iterrows():
-        lines.append(f"| {r['name']} | {r['runs']} | {r['last_step']} | {r['mean_val_abs_rel']:.3f} | "
-                     f"{100 * r['change_last_fifth']:+.1f}% ({'flattened' if r['flattened'] else 'still falling' if r['change_last_fifth'] < 0 else 'rising'}) |")
-    return "\n".join(lines) + "\n"
+    trend = lambda r: "flattened" if r["flattened"] else "still falling" if r["change_last_fifth"] < 0 else "rising"
+    rows = [[r["name"], r["runs"], r["last_step"], f"{r['mean_val_abs_rel']:.3f}",
+             f"{100 * r['change_last_fifth']:+.1f}% ({trend(r)})"] for _, r in f.iterrows()]
+    return markdown_table(rows, columns=["entry", "runs", "last step", "mean validation Abs Rel",
+                                         "change over the last fifth"]) + "\n"
 
 def demo_markdown(root=None) -> str:
     """The demo's table as `epipolar-sfm demo --results results/demo` committed it: `depth_table.csv` under the caption
@@ -104,16 +104,17 @@ def own_footage_markdown(folder) -> str:
         if not (folder / f).is_file(): raise FileNotFoundError(f"{folder / f}: written by `python bench/own_footage.py --results {folder}`")
     df, meta = pd.read_csv(folder / "results.csv"), json.loads((folder / "meta.json").read_text())
     fol = "follower_depth" in df.columns and df.follower_depth.notna().any()   # footage with a follower of known depth
-    lines = ["| footage | frames | followers | moving | loss | steps | minutes | Abs Rel | RMSE | δ<1.25 | constant depth |"
-             + (" follower / truth |" if fol else ""), "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if fol else "")]
+    cols = ["footage", "frames", "followers", "moving", "loss", "steps", "minutes", "Abs Rel", "RMSE", "δ<1.25",
+            "constant depth"] + (["follower / truth"] if fol else [])
     pct = lambda x: "" if pd.isna(x) else f"{100 * x:.1f}%"
+    rows = []
     for _, r in df.iterrows():
         loss = ", ".join(f"{k}={v}" for k, v in json.loads(r["loss"]).items())
-        lines.append(f"| {r['footage']} | {r['frames']} | {pct(r['followers'])} | {pct(r['moving'])} | {loss} | {r['steps']} | "
-                     f"{r['minutes']:.1f} | {r['depth_abs_rel']:.3f} | {r['depth_rmse']:.2f} | {r['depth_a1']:.3f} | {r['const_abs_rel']:.3f} |"
-                     + ((f" {r['follower_depth']:.2f} |" if pd.notna(r["follower_depth"]) else " |") if fol else ""))
-    return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + "\n".join(lines) + "\n"
-            + own_footage_valid_markdown(df))
+        rows.append([r["footage"], r["frames"], pct(r["followers"]), pct(r["moving"]), loss, r["steps"], f"{r['minutes']:.1f}",
+                     f"{r['depth_abs_rel']:.3f}", f"{r['depth_rmse']:.2f}", f"{r['depth_a1']:.3f}", f"{r['const_abs_rel']:.3f}"]
+                    + ([f"{r['follower_depth']:.2f}" if pd.notna(r["follower_depth"]) else ""] if fol else []))
+    return (f"Measured: `{meta['command']}`, {study_minutes(meta):.0f} min in all.\n\n" + markdown_table(rows, columns=cols)
+            + "\n" + own_footage_valid_markdown(df))
 
 OWN_FOOTAGE_VALID = ("abs_rel_unfilled", "abs_rel_filled", "const_abs_rel", "abs_rel_valid", "const_abs_rel_valid",
                      "valid_share", "filled_share")
@@ -199,10 +200,8 @@ def diagnosis_markdown(folder) -> str:
     d = json.loads((Path(folder) / "diagnosis.json").read_text())
     runs = d["runs"]
     keys = list(dict.fromkeys(k for r in runs.values() for k in r))    # every run's keys, in the order they come
-    lines = ["| | " + " | ".join(runs) + " |", "|---|" + "---|" * len(runs)]
-    for k in keys:                                          # a key's own pipes (|x_s^T E x_t|) escaped: one cell
-        lines.append(f"| {k.replace('|', chr(92) + '|')} | " + " | ".join(f"{r[k]:.4f}" if k in r else "" for r in runs.values()) + " |")
-    return f"Measured: `{d['command']}`.\n\n" + "\n".join(lines) + "\n"
+    rows = [[k, *(f"{r[k]:.4f}" if k in r else "" for r in runs.values())] for k in keys]   # md_cell escapes |x_s^T E x_t|'s pipes
+    return f"Measured: `{d['command']}`.\n\n" + markdown_table(rows, columns=["", *runs]) + "\n"
 
 
 # %% ../../nbs/46_report.ipynb #e9e0a265
