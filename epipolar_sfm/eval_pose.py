@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .core import atomic_write_text
+from .core import atomic_write_text, markdown_table
 from .data import KittiOdometry, Sequence
 from .eval_cache import cached_eval, eval_path
 from .eval_depth import load_model
@@ -383,14 +383,11 @@ def format_pose_table(result: dict, name: str = "model") -> str:
     f = lambda d: "n/a" if not d or d.get("mean") is None or not math.isfinite(d["mean"]) else f"{d['mean']:.4f} ± {d['std']:.4f}"
     g = lambda v: "n/a" if v is None or not math.isfinite(v) else f"{v:.2f}"
     n = result.get("settings", {}).get("n_frames", 3)
-    lines = [f"| Seq | {name}: ATE SfMLearner protocol (m) | {name}: RMSE (m) | {name}: ATDE (rad) | five-point: ATDE (rad) "
-             f"| {name}: rotation error (rad) | t_err (%) | r_err (deg/100 m) | snippets ({n} frames) |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for seq, r in result["sequences"].items():
-        fp = r.get("five_point")
-        lines.append(f"| {seq} | {f(r['ate'])} | {f(r['rmse'])} | {f(r['atde'])} | {f(fp['atde']) if fp else 'no cache'} | "
-                     f"{f(r['re'])} | {g(r['drift']['t_err'])} | {g(r['drift']['r_err'])} | {r['n_snippets']} |")
-    return "\n".join(lines)
+    cols = ["Seq", f"{name}: ATE SfMLearner protocol (m)", f"{name}: RMSE (m)", f"{name}: ATDE (rad)", "five-point: ATDE (rad)",
+            f"{name}: rotation error (rad)", "t_err (%)", "r_err (deg/100 m)", f"snippets ({n} frames)"]
+    rows = [[seq, f(r["ate"]), f(r["rmse"]), f(r["atde"]), f(r["five_point"]["atde"]) if r.get("five_point") else "no cache",
+             f(r["re"]), g(r["drift"]["t_err"]), g(r["drift"]["r_err"]), r["n_snippets"]] for seq, r in result["sequences"].items()]
+    return markdown_table(rows, columns=cols)
 
 def cli_eval_pose(argv: list[str] | None = None) -> int:
     "Evaluate a checkpoint's poses on KITTI odometry sequences and print the table; cached in RUN/eval/pose_<key>.json."
