@@ -41,13 +41,12 @@ COLUMNS = ["start", "seed", "init", "steps", "minutes", "ate", "re", "atde", "fi
 
 
 def odometry_K(calib: Path) -> list:
-    "fx, fy, cx, cy of P0 in a KITTI odometry calib.txt."
-    for line in calib.read_text().splitlines():
-        if line.startswith("P0:"):
-            P = [float(x) for x in line.split()[1:]]
-            if len(P) != 12: break
-            return [P[0], P[5], P[2], P[6]]
-    raise ValueError(f"{calib}: expected a line 'P0: ' with 12 numbers (a KITTI odometry calib.txt)")
+    "fx, fy, cx, cy of camera 0 (P0) of a KITTI odometry calib.txt (`kitti.odometry_camera`)."
+    from epipolar_sfm.kitti import odometry_camera
+    try: K = odometry_camera(calib, "image_0")[0]
+    except ValueError as e:
+        raise ValueError(f"{calib}: expected a line 'P0: ' with 12 numbers (a KITTI odometry calib.txt): {e}") from None
+    return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
 
 
 def make_footage(out: Path, src: Path | None = None) -> tuple:

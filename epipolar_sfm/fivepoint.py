@@ -157,7 +157,7 @@ def vehicle_alongside(stay, share: float = STAY_SHARE, min_count: int = 0) -> bo
 
 def essential_from_matches(pts_t, pts_s, K, method: str = "magsac", threshold: float = 0.5,
                            prob: float = 0.999, max_iters: int = 1000, min_matches: int = 20,
-                           min_inliers: int = 15, min_parallax: float = 0.5, stay_share: float = 0.2,
+                           min_inliers: int = 15, min_parallax: float = 0.5, stay_share: float = STAY_SHARE,
                            with_E: bool = True) -> FivePointResult:
     """Five-point E_{t->s} and pose from matched pixels `pts_t`, `pts_s` `(N, 2)` of the target and source
     images (intrinsics `K` `(3, 3)` of those images). `threshold` and `min_parallax` are in pixels of them;

@@ -125,6 +125,7 @@ def fill_movers(depth, invalid, K, rows=(0.55, 1.0), tol: float = 0.1, wide_deg:
         except ValueError as e:
             if "points:" not in str(e) and "depth:" not in str(e): raise
             reason = reason or str(e)
+            if "points:" not in str(e): break          # no usable depth in the rows: no cone finds a plane there
     if fit is None:
         return dict(depth=d.astype(np.float32), filled=np.zeros(d.shape, bool), regions=[], n_regions=None,
                     plane=None, reason=reason, wide=False)

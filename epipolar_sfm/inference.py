@@ -378,8 +378,9 @@ def _sequence_valid(m: TrainedModel, frames: list, depths: list, K, progress: bo
 
 def _fill_sequence(frames: list, depths: list, valids: list, K, ground: dict) -> tuple:
     """`(depths, {name: dict(filled, reason, plane)})`: each frame's invalid pixels on its road plane
-    (`ground_fill.fill_movers`, the plane's normal in the cone `ground`, else in the fill's wider one: `wide`); `filled` the share of the frame's pixels,
-    `plane` dict(normal, height) in the depth's unit; a frame without a road plane keeps its depth, `reason` says why."""
+    (`ground_fill.fill_movers`, the plane's normal in the cone `ground`, else in the fill's wider one: `wide`);
+    `filled` the share of the frame's pixels, `plane` dict(normal, height) in the depth's unit; a frame without a road
+    plane keeps its depth, `reason` says why."""
     hw, out, rec = frames[0][1].shape[:2], [], {}
     for (name, _), D, v in zip(frames, depths, valids):
         Kd = K if D.shape == hw else resize_intrinsics(K, hw, D.shape)
